@@ -1,0 +1,1 @@
+"""The nuPlan formats: log DB schema and reader, GeoPackage maps, locations."""
