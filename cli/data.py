@@ -1,0 +1,136 @@
+"""`tofg-data`: the data stages. Thin: parse, call the library, print."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from tofg_data.nuplan.errors import NuPlanFormatError
+from tofg_data.nuplan.locations import LOCATIONS
+
+app = typer.Typer(
+    help="TOFG data pipeline: nuPlan logs -> Parquet scenes -> scenarios -> TOFG shards.",
+    no_args_is_help=True,
+    add_completion=False,
+)
+console = Console()
+if not console.is_terminal:  # logs and CI: wide enough that report tables stay readable
+    console = Console(width=200)
+LOCATION_NAMES = ", ".join(loc.map_name for loc in LOCATIONS)
+
+
+def _print_reports(db_paths: list[Path], maps_root: Path | None) -> None:
+    from tofg_data.nuplan.map_reader import read_map
+    from tofg_data.synth.report import log_report
+
+    maps = {}
+    table = Table(title="per log", show_lines=False)
+    for col in ("log", "location", "duration s", "objects/frame (max)", "vehicles/frame", "ego m/s",
+                "vehicles m/s", "ego LC/h", "others LC/h", "ego intersections", "lights g/y/r/u", "DB MB"):
+        table.add_column(col, justify="right" if col not in ("log", "location") else "left")
+    for path in db_paths:
+        report = None
+        if maps_root is not None:
+            from tofg_data.nuplan.log_db import LogDB
+
+            with LogDB(path) as db:
+                name = db.log().map_version
+            if name not in maps:
+                maps[name] = read_map(maps_root, name)
+        report = log_report(path, maps)
+        lights = report.light_states
+
+        def opt(v: float | int | None, fmt: str) -> str:
+            return "-" if v is None else format(v, fmt)
+
+        table.add_row(
+            report.log_name, report.location, f"{report.duration_s:.1f}",
+            f"{report.objects_per_frame_mean:.1f} ({report.objects_per_frame_max})",
+            f"{report.vehicles_per_frame_mean:.1f}", f"{report.ego_speed_mean_mps:.2f}",
+            f"{report.vehicle_speed_mean_mps:.2f}", opt(report.ego_lane_changes_per_hour, ".1f"),
+            opt(report.other_lane_changes_per_hour, ".0f"), opt(report.ego_intersections, "d"),
+            f"{lights['green']}/{lights['yellow']}/{lights['red']}/{lights['unknown']}",
+            f"{report.db_bytes / 1e6:.1f}",
+        )
+    console.print(table)
+
+
+@app.command()
+def synth(
+    out: Path = typer.Argument(..., help="Output folder: gets maps/ and nuplan-v1.1/splits/mini/ like a nuPlan download."),
+    logs: int = typer.Option(2, "--logs", min=1, help="Number of logs to write."),
+    duration_s: int = typer.Option(120, "--duration-s", min=30, help="Length of each log in seconds (a log needs 5 scenes)."),
+    seed: int = typer.Option(0, "--seed", help="Seed: the same seed and arguments give identical files."),
+    location: list[str] = typer.Option(
+        ["us-nv-las-vegas-strip"], "--location",
+        help=f"Location of the logs; repeat to round-robin over several. One of: {LOCATION_NAMES}. "
+             "Maps for all four are always written (the devkit opens all four)."),
+    density: str = typer.Option("default", "--density", help="Traffic density: sparse, default or busy."),
+    noise: bool = typer.Option(True, "--noise/--no-noise",
+                               help="Perception-like noise on boxes and tracker breaks (off for exact tests)."),
+    workers: int = typer.Option(1, "--workers", min=1, help="Logs simulated in parallel processes."),
+    report: bool = typer.Option(False, "--report", help="Print per-log statistics at the end."),
+) -> None:
+    """Write a synthetic nuPlan world: maps of all four cities and logs in nuPlan's exact format.
+
+    Traffic is simulated (IDM car following, MOBIL lane changes of 3 to 5 s, signalised and
+    all-way-stop intersections, cyclists, pedestrians, parked cars, work zones); the ego is one
+    of the vehicles. Ground truth (true lanes, lane-change intervals) goes to Parquet sidecars
+    next to each DB, never into it.
+    """
+    from tofg_data.synth.generate import LOGS_DIR, MAPS_DIR, SynthConfig, generate
+
+    try:
+        config = SynthConfig(logs=logs, duration_s=duration_s, seed=seed, locations=tuple(location),
+                             density=density, noise=noise)
+    except ValueError as exc:
+        console.print(f"[red]error:[/red] {exc}")
+        raise typer.Exit(2) from None
+    t0 = time.perf_counter()
+    with Progress(TextColumn("[bold]synth"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  TextColumn("{task.description}"), console=console) as progress:
+        task = progress.add_task("maps of 4 cities", total=logs)
+
+        def done(stats) -> None:
+            progress.update(task, advance=1, description=stats.log_name)
+
+        stats = generate(out, config, workers=workers, on_log_done=done)
+    wall = time.perf_counter() - t0
+    simulated = sum(s.duration_s for s in stats)
+    total_bytes = sum(s.db_bytes for s in stats)
+    console.print(
+        f"wrote {len(stats)} logs ({simulated:.0f} s of driving, {sum(s.boxes for s in stats):,} boxes, "
+        f"{total_bytes / 1e6:.1f} MB) to {out / LOGS_DIR} and maps to {out / MAPS_DIR} in {wall:.1f} s "
+        f"({simulated / wall:.1f} s of log per second)"
+    )
+    if report:
+        _print_reports([out / LOGS_DIR / f"{s.log_name}.db" for s in stats], out / MAPS_DIR)
+
+
+@app.command()
+def stats(
+    dbs: list[Path] = typer.Argument(..., help="Log DB files (.db) or folders of them."),
+    maps: Path | None = typer.Option(None, "--maps", help="Maps root, to count intersections traversed."),
+) -> None:
+    """Per-log statistics of nuPlan log DBs (real or synthetic): objects per frame, speeds,
+    lane changes per hour (synthetic ground truth), intersections, traffic-light states."""
+    paths = []
+    for p in dbs:
+        paths += sorted(p.glob("*.db")) if p.is_dir() else [p]
+    if not paths:
+        console.print("[red]error:[/red] no .db files given")
+        raise typer.Exit(2)
+    try:
+        _print_reports(paths, maps)
+    except NuPlanFormatError as exc:
+        console.print(f"[red]error:[/red] {exc}")
+        raise typer.Exit(1) from None
+
+
+if __name__ == "__main__":
+    app()
