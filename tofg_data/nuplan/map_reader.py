@@ -1,0 +1,585 @@
+"""Read a nuPlan map (maps root JSON + GeoPackage) into a ``NuPlanMap`` in UTM metres.
+
+Follows docs/NUPLAN_FORMAT.md sections 2.1-2.4 and its appendix: the GeoPackage is opened read-only
+with sqlite3 (no GDAL); each layer's geometry column and CRS come from ``gpkg_geometry_columns``
+and ``gpkg_spatial_ref_sys``; geometry is decoded in bulk and projected to the CRS named by
+``meta.projectedCoordSystem``. The reader is as strict as the devkit where the devkit would break
+or silently return wrong data: every such problem is a NuPlanFormatError naming the file, layer,
+column and fid.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import pyarrow as pa
+import pyproj
+import shapely
+
+from tofg_data.nuplan.errors import NuPlanFormatError
+from tofg_data.nuplan.geopackage import decode_gpb
+from tofg_data.nuplan.locations import MAPS_JSON_NAME
+from tofg_data.nuplan.map_layers import INT, LAYERS_BY_NAME, REAL, STOP_LINE_TYPES
+from tofg_data.nuplan.map_model import (
+    NO_ID,
+    FeatureTable,
+    LaneTable,
+    NuPlanMap,
+    RoadblockTable,
+    StopLineTable,
+)
+from tofg_data.nuplan.projection import project_geometries
+
+META = "meta"
+PROJECTED_CRS_KEY = "projectedCoordSystem"
+LANES = "lanes_polygons"
+BASELINES = "baseline_paths"
+CONNECTORS = "lane_connectors"
+CONNECTOR_POLYGONS = "gen_lane_connectors_scaled_width_polygons"
+ROADBLOCKS = "lane_groups_polygons"
+ROADBLOCK_CONNECTORS = "lane_group_connectors"
+STOP_LINES = "stop_polygons"
+STOP_LINE_LIST = "traffic_light_stop_line_fids"
+
+# layer -> (decode its geometry?, attribute columns we read). Columns marked required in
+# map_layers must exist; the others we read are optional (NULL-filled when absent).
+_READ: dict[str, tuple[bool, tuple[str, ...]]] = {
+    LANES: (True, ("lane_fid", "lane_group_fid", "lane_index", "speed_limit_mps")),
+    BASELINES: (True, ("lane_fid", "lane_connector_fid")),
+    # the connector's centerline is its baseline path, so its own LINESTRING is not needed
+    CONNECTORS: (
+        False,
+        (
+            "exit_lane_fid",
+            "entry_lane_fid",
+            "lane_group_connector_fid",
+            "intersection_fid",
+            STOP_LINE_LIST,
+            "speed_limit_mps",
+            "turn_type_fid",
+        ),
+    ),
+    CONNECTOR_POLYGONS: (True, ("lane_connector_fid",)),
+    ROADBLOCKS: (True, ()),
+    ROADBLOCK_CONNECTORS: (True, ("from_lane_group_fid", "to_lane_group_fid", "intersection_fid")),
+    "intersections": (True, ("intersection_type_fid",)),
+    STOP_LINES: (True, ("stop_polygon_type_fid",)),
+    "crosswalks": (True, ()),
+    "walkways": (True, ()),
+    "carpark_areas": (True, ()),
+    "generic_drivable_areas": (True, ()),
+    "road_segments": (True, ()),
+    "traffic_lights": (True, ()),
+    "boundaries": (True, ("boundary_type_fid",)),
+}
+# geometry that must be present in every row (the lane graph is built from it)
+_GEOMETRY_REQUIRED = {LANES, BASELINES, CONNECTOR_POLYGONS}
+# text columns the devkit needs as a non-NULL string in every row
+_NON_NULL_TEXT = {(CONNECTORS, STOP_LINE_LIST)}
+
+
+def read_map(maps_root: Path, map_name: str) -> NuPlanMap:
+    """Read ``<maps_root>/<map_name>/<version>/map.gpkg``, the version taken from the maps JSON.
+
+    Raises NuPlanFormatError (naming the JSON or gpkg path, layer, column and fid) for a missing
+    or malformed JSON entry, a missing file, missing layers or columns, an undefined geometry
+    CRS, a missing ``meta.projectedCoordSystem``, undecodable geometry, NULL ids, and broken
+    references of the lane graph.
+    """
+    root = Path(maps_root)
+    version = _map_version(root, map_name)
+    gpkg = root / map_name / version / "map.gpkg"
+    if not gpkg.is_file():
+        raise NuPlanFormatError(gpkg, f"map file missing (listed as {map_name} version {version})")
+    try:
+        con = sqlite3.connect(gpkg.resolve().as_uri() + "?mode=ro", uri=True)
+    except sqlite3.Error as exc:
+        raise NuPlanFormatError(gpkg, f"cannot open: {exc}") from None
+    try:
+        reader = _GpkgReader(con, gpkg)
+        epsg = reader.projected_epsg()
+        layers = {name: reader.layer(name, geom, cols, epsg) for name, (geom, cols) in _READ.items()}
+    except sqlite3.DatabaseError as exc:
+        raise NuPlanFormatError(gpkg, f"not a readable GeoPackage: {exc}") from None
+    finally:
+        con.close()
+    return _build_map(gpkg, map_name, version, epsg, layers)
+
+
+def _map_version(root: Path, map_name: str) -> str:
+    path = root / MAPS_JSON_NAME
+    if not path.is_file():
+        raise NuPlanFormatError(path, "maps JSON missing")
+    try:
+        listing = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise NuPlanFormatError(path, f"not a readable JSON file: {exc}") from None
+    if not isinstance(listing, dict) or map_name not in listing:
+        raise NuPlanFormatError(path, f"map {map_name!r} is not listed")
+    entry = listing[map_name]
+    version = entry.get("version") if isinstance(entry, dict) else None
+    if not isinstance(version, str):
+        raise NuPlanFormatError(path, f"map {map_name!r} has no string 'version'")
+    for part in (map_name, version):
+        # both become path components: nothing may climb out of the maps root
+        if part in ("", ".", "..") or "/" in part or "\\" in part:
+            raise NuPlanFormatError(path, f"map {map_name!r}: {part!r} is not a plain folder name")
+    return version
+
+
+def _quote(name: str) -> str:
+    return '"' + name.replace('"', '""') + '"'
+
+
+@dataclass(frozen=True)
+class _Layer:
+    fid: np.ndarray
+    geometry: np.ndarray  # projected; all None where the geometry is not decoded
+    cols: dict[str, np.ndarray]
+
+
+class _GpkgReader:
+    """Schema checks and bulk reads over one open GeoPackage connection."""
+
+    def __init__(self, con: sqlite3.Connection, path: Path) -> None:
+        self.con, self.path = con, path
+        self.tables = {
+            r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type IN ('table', 'view')")
+        }
+        for required in ("gpkg_geometry_columns", "gpkg_spatial_ref_sys"):
+            if required not in self.tables:
+                raise NuPlanFormatError(path, "GeoPackage metadata table missing", table=required)
+        self.geometry_columns = {
+            r[0]: (r[1], r[2])
+            for r in con.execute("SELECT table_name, column_name, srs_id FROM gpkg_geometry_columns")
+        }
+        self.srs = {
+            r[0]: (r[1], r[2], r[3])
+            for r in con.execute(
+                "SELECT srs_id, organization, organization_coordsys_id, definition FROM gpkg_spatial_ref_sys"
+            )
+        }
+        self._srs_epsg: dict[int, int] = {}
+
+    def error(
+        self, reason: str, table: str | None = None, column: str | None = None, row: int | None = None
+    ) -> NuPlanFormatError:
+        return NuPlanFormatError(self.path, reason, table=table, column=column, row=row)
+
+    def columns_of(self, layer: str) -> set[str]:
+        if layer not in self.tables:
+            raise self.error("layer missing", table=layer)
+        return {r[1] for r in self.con.execute(f"PRAGMA table_info({_quote(layer)})")}
+
+    def projected_epsg(self) -> int:
+        """The EPSG code of ``meta.projectedCoordSystem`` (must be a projected CRS)."""
+        cols = self.columns_of(META)
+        for col in ("key", "value"):
+            if col not in cols:
+                raise self.error("column missing", table=META, column=col)
+        rows = self.con.execute(
+            "SELECT value FROM meta WHERE key = ? ORDER BY rowid", (PROJECTED_CRS_KEY,)
+        ).fetchall()
+        if not rows:
+            raise self.error(f"no row with key {PROJECTED_CRS_KEY!r}", table=META, column="key")
+        value = rows[0][0]
+        try:
+            crs = pyproj.CRS.from_user_input(value)
+        except (pyproj.exceptions.CRSError, TypeError):
+            crs = None
+        epsg = crs.to_epsg() if crs is not None and crs.is_projected else None
+        if epsg is None:
+            raise self.error(
+                f"{PROJECTED_CRS_KEY} = {value!r} is not a projected CRS with an EPSG code",
+                table=META,
+                column="value",
+            )
+        return epsg
+
+    def source_epsg(self, layer: str, srs_id: int) -> int:
+        """The EPSG code of a layer's geographic CRS (srs -1 / 0 are 'undefined' and refused)."""
+        if srs_id in self._srs_epsg:
+            return self._srs_epsg[srs_id]
+        if srs_id not in self.srs:
+            raise self.error(f"srs_id {srs_id} not in gpkg_spatial_ref_sys", table=layer, column="srs_id")
+        org, code, definition = self.srs[srs_id]
+        crs = None
+        if srs_id not in (-1, 0):
+            try:
+                if isinstance(org, str) and org.upper() == "EPSG" and isinstance(code, int):
+                    crs = pyproj.CRS.from_epsg(code)
+                else:
+                    crs = pyproj.CRS.from_wkt(definition)
+            except (pyproj.exceptions.CRSError, TypeError):
+                crs = None
+        epsg = crs.to_epsg() if crs is not None and crs.is_geographic else None
+        if epsg is None:
+            raise self.error(
+                f"srs_id {srs_id} is not a defined geographic CRS with an EPSG code",
+                table=layer,
+                column="srs_id",
+            )
+        self._srs_epsg[srs_id] = epsg
+        return epsg
+
+    def layer(self, name: str, with_geometry: bool, read: tuple[str, ...], epsg: int) -> _Layer:
+        """Check a layer's schema and values, then read ``fid``, the geometry and ``read`` columns."""
+        spec = LAYERS_BY_NAME[name]
+        present = self.columns_of(name)
+        if "fid" not in present:
+            raise self.error("column missing", table=name, column="fid")
+        for col in spec.required_columns:
+            if col not in present:
+                raise self.error("column missing", table=name, column=col)
+        if name not in self.geometry_columns:
+            raise self.error("layer has no gpkg_geometry_columns row", table=name)
+        geom_col, srs_id = self.geometry_columns[name]
+        if geom_col not in present:
+            raise self.error(
+                "geometry column named in gpkg_geometry_columns missing", table=name, column=geom_col
+            )
+        src_epsg = self.source_epsg(name, srs_id)
+
+        types = {c.name: c for c in spec.columns}
+        # allowed SQLite storage classes per checked column; one scan finds the first bad value
+        allowed: dict[str, tuple[str, ...]] = {"fid": ("integer",)}
+        for c in spec.columns:
+            if c.not_null:
+                allowed[c.name] = ("integer",)
+        for col in read:
+            if col in allowed or col not in present:
+                continue
+            if (name, col) in _NON_NULL_TEXT:
+                allowed[col] = ("text",)
+            elif types[col].sql_type == INT:
+                allowed[col] = ("integer", "null")
+            elif types[col].sql_type == REAL:
+                allowed[col] = ("integer", "real", "null")
+        self._check_storage(name, allowed)
+
+        selected = [col for col in read if col in present]
+        sql = ", ".join(_quote(c) for c in ["fid", geom_col, *selected])
+        rows = self.con.execute(f"SELECT {sql} FROM {_quote(name)} ORDER BY fid").fetchall()
+        n = len(rows)
+        columns = list(zip(*rows)) if n else [()] * (2 + len(selected))
+        fid = np.fromiter(columns[0], dtype=np.int64, count=n)
+        if (fid < 0).any():
+            raise self.error(
+                "negative fid (-1 means 'none' in this toolkit)",
+                table=name,
+                column="fid",
+                row=int(fid[np.argmax(fid < 0)]),
+            )
+        dup = np.flatnonzero(np.diff(fid) == 0)
+        if dup.size:
+            raise self.error("duplicate fid", table=name, column="fid", row=int(fid[dup[0]]))
+
+        geometry = np.full(n, None, dtype=object)
+        if with_geometry:
+            decoded = decode_gpb(columns[1], path=self.path, layer=name, column=geom_col, fids=fid)
+            if name in _GEOMETRY_REQUIRED and shapely.is_missing(decoded).any():
+                i = int(np.argmax(shapely.is_missing(decoded)))
+                raise self.error("geometry is NULL", table=name, column=geom_col, row=int(fid[i]))
+            geometry = project_geometries(decoded, src_epsg, epsg)
+
+        values = dict(zip(selected, columns[2:]))
+        cols: dict[str, np.ndarray] = {}
+        for col in read:
+            sql_type = types[col].sql_type
+            raw = values.get(col, [None] * n)
+            if sql_type == INT:
+                cols[col] = pa.array(raw, type=pa.int64()).fill_null(NO_ID).to_numpy()
+            elif sql_type == REAL:
+                cols[col] = pa.array(raw, type=pa.float64()).to_numpy(zero_copy_only=False)
+            else:
+                cols[col] = np.array(raw, dtype=object)
+        return _Layer(fid, geometry, cols)
+
+    def _check_storage(self, layer: str, allowed: dict[str, tuple[str, ...]]) -> None:
+        cases = " ".join(
+            f"WHEN typeof({_quote(c)}) NOT IN ({', '.join(repr(t) for t in kinds)}) "
+            f"THEN {_sql_text(c)} || ':' || typeof({_quote(c)})"
+            for c, kinds in allowed.items()
+        )
+        bad = self.con.execute(
+            f"SELECT fid, bad FROM (SELECT fid, CASE {cases} END AS bad FROM {_quote(layer)}) "
+            "WHERE bad IS NOT NULL ORDER BY fid LIMIT 1"
+        ).fetchone()
+        if bad is None:
+            return
+        fid, what = bad
+        col, kind = what.rsplit(":", 1)
+        kinds = allowed[col]
+        expected = "a number" if "real" in kinds else "a string" if "text" in kinds else "an integer"
+        not_null = "null" not in kinds
+        reason = (
+            f"NULL where {expected} is required in every row"
+            if kind == "null"
+            else f"{kind} value where {expected}{' (NOT NULL)' if not_null else ' or NULL'} is required"
+        )
+        raise self.error(reason, table=layer, column=col, row=fid)
+
+
+def _sql_text(value: str) -> str:
+    return "'" + value.replace("'", "''") + "'"
+
+
+# ---------------------------------------------------------------------------------------------
+# building the model
+
+
+def _rows_in(sorted_ids: np.ndarray, query: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Positions of ``query`` in ``sorted_ids`` and whether each was found."""
+    if len(sorted_ids) == 0:
+        return np.zeros(len(query), dtype=np.int64), np.zeros(len(query), dtype=bool)
+    pos = np.minimum(np.searchsorted(sorted_ids, query), len(sorted_ids) - 1)
+    return pos.astype(np.int64), sorted_ids[pos] == query
+
+
+def _csr(
+    src: np.ndarray, dst: np.ndarray, n: int, key: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """CSR (indptr, index) of edges src -> dst over ``n`` rows, items sorted by ``key`` then dst."""
+    order = np.lexsort((dst, dst if key is None else key, src))
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(src, minlength=n), out=indptr[1:])
+    return indptr, dst[order].astype(np.int64)
+
+
+class _Builder:
+    """Cross-layer checks and the assembly of the model tables."""
+
+    def __init__(self, path: Path, layers: dict[str, _Layer]) -> None:
+        self.path, self.layers = path, layers
+
+    def error(self, reason: str, table: str, column: str | None, row: int | None) -> NuPlanFormatError:
+        return NuPlanFormatError(self.path, reason, table=table, column=column, row=row)
+
+    def refs(self, layer: str, column: str, target: str, values: np.ndarray | None = None) -> np.ndarray:
+        """Rows in ``target`` of ``layer.column`` (every value must be a fid of ``target``)."""
+        src = self.layers[layer]
+        vals = src.cols[column] if values is None else values
+        pos, found = _rows_in(self.layers[target].fid, vals)
+        if not found.all():
+            i = int(np.argmax(~found))
+            raise self.error(f"{int(vals[i])} is not a fid of {target}", layer, column, int(src.fid[i]))
+        return pos
+
+    def one_each(self, owner: str, layer: str, column: str) -> np.ndarray:
+        """For every feature of ``owner``, the row of ``layer`` whose ``column`` is its fid;
+        exactly one such row must exist (rows pointing elsewhere are ignored)."""
+        owners = self.layers[owner].fid
+        src = self.layers[layer]
+        vals = src.cols[column]
+        pos, found = _rows_in(owners, vals)
+        rows = np.flatnonzero(found)
+        counts = np.bincount(pos[rows], minlength=len(owners))
+        if (counts == 0).any():
+            oid = int(owners[np.argmax(counts == 0)])
+            raise self.error(f"no {layer} row has {column} = {oid}", owner, None, oid)
+        if (counts > 1).any():
+            k = int(np.argmax(counts > 1))
+            second = rows[pos[rows] == k][1]
+            raise self.error(
+                f"{owner} {int(owners[k])} has {counts[k]} {layer} rows", layer, column, int(src.fid[second])
+            )
+        match = np.empty(len(owners), dtype=np.int64)
+        match[pos[rows]] = rows
+        return match
+
+    def disjoint(self, a: str, b: str) -> None:
+        both = np.intersect1d(self.layers[a].fid, self.layers[b].fid)
+        if both.size:
+            raise self.error(
+                f"fid also used in {a}; the two id spaces must not overlap", b, "fid", int(both[0])
+            )
+
+    def stop_line_lists(self) -> tuple[np.ndarray, np.ndarray]:
+        """(connector row, stop polygon id) for every id listed in traffic_light_stop_line_fids."""
+        conn = self.layers[CONNECTORS]
+        frame = (
+            pl.DataFrame(
+                {
+                    "row": np.arange(len(conn.fid)),
+                    "ids": pl.Series(conn.cols[STOP_LINE_LIST], dtype=pl.String),
+                }
+            )
+            .with_columns(pl.col("ids").str.split(","))
+            .explode("ids")
+            .with_columns(pl.col("ids").str.strip_chars())
+            .filter(pl.col("ids") != "")
+            .with_columns(pl.col("ids").cast(pl.Int64, strict=False).alias("id"))
+        )
+        garbage = frame.filter(pl.col("id").is_null())
+        if garbage.height:
+            row = garbage["row"][0]
+            raise self.error(
+                f"{garbage['ids'][0]!r} is not an integer id", CONNECTORS, STOP_LINE_LIST, int(conn.fid[row])
+            )
+        rows, ids = frame["row"].to_numpy().astype(np.int64), frame["id"].to_numpy().astype(np.int64)
+        _, found = _rows_in(self.layers[STOP_LINES].fid, ids)
+        if not found.all():
+            i = int(np.argmax(~found))
+            raise self.error(
+                f"stop line {int(ids[i])} is not a fid of {STOP_LINES}",
+                CONNECTORS,
+                STOP_LINE_LIST,
+                int(conn.fid[rows[i]]),
+            )
+        return rows, ids
+
+
+def _neighbours(lanes: _Layer) -> tuple[np.ndarray, np.ndarray]:
+    """Left / right neighbour ids: same roadblock, lane_index - 1 / + 1 (-1 if none).
+
+    A repeated (roadblock, lane_index) slot resolves to its lowest lane id, deterministically.
+    """
+    frame = pl.DataFrame(
+        {
+            "row": np.arange(len(lanes.fid)),
+            "rb": lanes.cols["lane_group_fid"],
+            "idx": lanes.cols["lane_index"],
+            "id": lanes.fid,
+        }
+    )
+    slots = frame.group_by("rb", "idx").agg(pl.col("id").min().alias("nb"))
+    out = []
+    for shift in (1, -1):  # the lane at idx - 1 is found under idx after shifting its slot by +1
+        joined = frame.join(slots.with_columns(pl.col("idx") + shift), on=["rb", "idx"], how="left")
+        out.append(joined.sort("row")["nb"].fill_null(NO_ID).to_numpy().astype(np.int64))
+    return out[0], out[1]
+
+
+def _feature(layer: _Layer, type_column: str | None = None) -> FeatureTable:
+    n = len(layer.fid)
+    type_id = layer.cols[type_column] if type_column else np.full(n, NO_ID, dtype=np.int64)
+    return FeatureTable(layer.fid, type_id, layer.geometry)
+
+
+def _build_map(gpkg: Path, map_name: str, version: str, epsg: int, layers: dict[str, _Layer]) -> NuPlanMap:
+    b = _Builder(gpkg, layers)
+    lanes, conn = layers[LANES], layers[CONNECTORS]
+    rb, rbc = layers[ROADBLOCKS], layers[ROADBLOCK_CONNECTORS]
+    bp, stops = layers[BASELINES], layers[STOP_LINES]
+    n_lanes, n_conn, n_rb, n_rbc = len(lanes.fid), len(conn.fid), len(rb.fid), len(rbc.fid)
+
+    # --- checks, each naming the first offending row
+    mismatch = lanes.cols["lane_fid"] != lanes.fid
+    if mismatch.any():
+        i = int(np.argmax(mismatch))
+        lane_fid = int(lanes.cols["lane_fid"][i])
+        raise b.error(f"lane_fid {lane_fid} differs from fid", LANES, "lane_fid", int(lanes.fid[i]))
+    b.disjoint(LANES, CONNECTORS)
+    b.disjoint(ROADBLOCKS, ROADBLOCK_CONNECTORS)
+    not_line = shapely.get_type_id(bp.geometry) != shapely.GeometryType.LINESTRING
+    if not_line.any():
+        i = int(np.argmax(not_line))
+        got = bp.geometry[i].geom_type
+        raise b.error(f"baseline path is a {got}, expected a LineString", BASELINES, None, int(bp.fid[i]))
+    lane_bp = b.one_each(LANES, BASELINES, "lane_fid")
+    conn_bp = b.one_each(CONNECTORS, BASELINES, "lane_connector_fid")
+    conn_poly = b.one_each(CONNECTORS, CONNECTOR_POLYGONS, "lane_connector_fid")
+    exit_row = b.refs(CONNECTORS, "exit_lane_fid", LANES)
+    entry_row = b.refs(CONNECTORS, "entry_lane_fid", LANES)
+    lane_rb = b.refs(LANES, "lane_group_fid", ROADBLOCKS)
+    conn_rbc = b.refs(CONNECTORS, "lane_group_connector_fid", ROADBLOCK_CONNECTORS)
+    rbc_from = b.refs(ROADBLOCK_CONNECTORS, "from_lane_group_fid", ROADBLOCKS)
+    rbc_to = b.refs(ROADBLOCK_CONNECTORS, "to_lane_group_fid", ROADBLOCKS)
+    stop_rows, stop_ids = b.stop_line_lists()
+    stop_codes = np.array(sorted(STOP_LINE_TYPES), dtype=np.int64)
+    stop_type = stops.cols["stop_polygon_type_fid"]
+    pos, known = _rows_in(stop_codes, stop_type)
+    if not known.all():
+        i = int(np.argmax(~known))
+        raise b.error(
+            f"unknown stop line type {int(stop_type[i])}",
+            STOP_LINES,
+            "stop_polygon_type_fid",
+            int(stops.fid[i]),
+        )
+    stop_names = np.array([STOP_LINE_TYPES[int(c)] for c in stop_codes], dtype=object)[pos]
+
+    # --- lanes, then connectors
+    n = n_lanes + n_conn
+    conn_rows = n_lanes + np.arange(n_conn, dtype=np.int64)
+    none_l = np.full(n_lanes, NO_ID, dtype=np.int64)
+    none_c = np.full(n_conn, NO_ID, dtype=np.int64)
+    left_id, right_id = _neighbours(lanes)
+    stop_indptr, stop_line_ids = _csr(n_lanes + stop_rows, stop_ids, n)
+    centerline = np.concatenate([bp.geometry[lane_bp], bp.geometry[conn_bp]])
+    polygon = np.concatenate([lanes.geometry, layers[CONNECTOR_POLYGONS].geometry[conn_poly]])
+    length = shapely.length(centerline)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        width = np.where(length > 0, shapely.area(polygon) / length, np.nan)
+    succ_src = np.concatenate([exit_row, conn_rows])  # lane -> connector, then connector -> lane
+    succ_dst = np.concatenate([conn_rows, entry_row])
+    succ_indptr, succ_index = _csr(succ_src, succ_dst, n)
+    pred_indptr, pred_index = _csr(succ_dst, succ_src, n)
+    lane_index = np.concatenate([lanes.cols["lane_index"], none_c])
+    lane_table = LaneTable(
+        id=np.concatenate([lanes.fid, conn.fid]),
+        is_connector=np.arange(n) >= n_lanes,
+        roadblock_id=np.concatenate([lanes.cols["lane_group_fid"], conn.cols["lane_group_connector_fid"]]),
+        lane_index=lane_index,
+        speed_limit_mps=np.concatenate([lanes.cols["speed_limit_mps"], conn.cols["speed_limit_mps"]]),
+        left_id=np.concatenate([left_id, none_c]),
+        right_id=np.concatenate([right_id, none_c]),
+        intersection_id=np.concatenate([none_l, conn.cols["intersection_fid"]]),
+        turn_type_fid=np.concatenate([none_l, conn.cols["turn_type_fid"]]),
+        has_traffic_light=np.diff(stop_indptr) > 0,
+        stop_line_indptr=stop_indptr,
+        stop_line_ids=stop_line_ids,
+        centerline=centerline,
+        polygon=polygon,
+        width_m=width,
+        succ_indptr=succ_indptr,
+        succ_index=succ_index,
+        pred_indptr=pred_indptr,
+        pred_index=pred_index,
+    )
+
+    # --- roadblocks, then roadblock connectors
+    m = n_rb + n_rbc
+    rbc_rows = n_rb + np.arange(n_rbc, dtype=np.int64)
+    lane_indptr, lane_rows = _csr(
+        np.concatenate([lane_rb, n_rb + conn_rbc]), np.arange(n, dtype=np.int64), m, key=lane_index
+    )
+    rb_src = np.concatenate([rbc_from, rbc_rows])  # roadblock -> connector, then connector -> roadblock
+    rb_dst = np.concatenate([rbc_rows, rbc_to])
+    rb_succ_indptr, rb_succ_index = _csr(rb_src, rb_dst, m)
+    rb_pred_indptr, rb_pred_index = _csr(rb_dst, rb_src, m)
+    roadblock_table = RoadblockTable(
+        id=np.concatenate([rb.fid, rbc.fid]),
+        is_connector=np.arange(m) >= n_rb,
+        intersection_id=np.concatenate([np.full(n_rb, NO_ID, dtype=np.int64), rbc.cols["intersection_fid"]]),
+        polygon=np.concatenate([rb.geometry, rbc.geometry]),
+        lane_indptr=lane_indptr,
+        lane_rows=lane_rows,
+        succ_indptr=rb_succ_indptr,
+        succ_index=rb_succ_index,
+        pred_indptr=rb_pred_indptr,
+        pred_index=rb_pred_index,
+    )
+
+    return NuPlanMap(
+        map_name=map_name,
+        version=version,
+        path=gpkg,
+        epsg=epsg,
+        lanes=lane_table,
+        roadblocks=roadblock_table,
+        stop_lines=StopLineTable(stops.fid, stop_type, stops.geometry, stop_names),
+        intersections=_feature(layers["intersections"], "intersection_type_fid"),
+        crosswalks=_feature(layers["crosswalks"]),
+        walkways=_feature(layers["walkways"]),
+        carpark_areas=_feature(layers["carpark_areas"]),
+        generic_drivable_areas=_feature(layers["generic_drivable_areas"]),
+        road_segments=_feature(layers["road_segments"]),
+        traffic_lights=_feature(layers["traffic_lights"]),
+        boundaries=_feature(layers["boundaries"], "boundary_type_fid"),
+    )
