@@ -213,7 +213,7 @@ def build_city(location: Location, config: CityConfig, rng: np.random.Generator)
             degree[n] += 1
             half_width[n] = max(half_width[n], k * w + 0.3)
     # intersection half-size: the widest crossing road plus room for turns and a crosswalk
-    setback = half_width + CROSSWALK_DEPTH_M + 1.5
+    setback = half_width + CROSSWALK_DEPTH_M + 4.0
 
     lanes: dict[int, LaneObject] = {}
     roadblocks: dict[int, Roadblock] = {}
@@ -318,36 +318,32 @@ def build_city(location: Location, config: CityConfig, rng: np.random.Generator)
         inter = Intersection(ifid, n, control, poly, list(incoming[n]))
         intersections[ifid] = inter
 
+        movements = _movements(incoming[n], outgoing[n], lanes, roadblocks, rb_road)
+        straight_fed = {rb_out for (_, rb_out), m in movements.items() if m == MOVEMENT_STRAIGHT}
         for rb_in in incoming[n]:
             lane_in = [lanes[f] for f in roadblocks[rb_in].lanes]
             for f in roadblocks[rb_in].lanes:
                 lanes[f].intersection = ifid
                 lanes[f].control = control
-            h_in = float(pl.headings(lane_in[0].points[-2:])[0])
             stop_fid = -1
             if control != CONTROL_NONE:
                 stop_fid = ids.new("stop_line")
                 ref_lb = boundaries[roadblocks[rb_in].left_boundary][0]
                 ref_rb = boundaries[roadblocks[rb_in].right_boundary][0]
                 stop_lines[stop_fid] = (_stop_polygon(ref_lb, ref_rb), 2 if control == CONTROL_SIGNAL else 1, rb_in)
-            exits = []
-            for rb_out in outgoing[n]:
-                if rb_road[rb_out] == rb_road[rb_in]:
-                    continue  # no U-turns
-                h_out = float(pl.headings(lanes[roadblocks[rb_out].lanes[0]].points[:2])[0])
-                turn = float(pl.wrap_angle(h_out - h_in))
-                if abs(turn) < np.radians(35):
-                    exits.append((rb_out, MOVEMENT_STRAIGHT))
-                else:
-                    exits.append((rb_out, MOVEMENT_LEFT if turn > 0 else MOVEMENT_RIGHT))
+            exits = [(rb_out, m) for (a, rb_out), m in movements.items() if a == rb_in]
             has_straight = any(m == MOVEMENT_STRAIGHT for _, m in exits)
             for rb_out, movement in exits:
                 lane_out = [lanes[f] for f in roadblocks[rb_out].lanes]
                 k_in, k_out = len(lane_in), len(lane_out)
                 if movement == MOVEMENT_STRAIGHT or degree[n] == 2:  # bends: every lane carries on
                     pairs = [(i, i) for i in range(min(k_in, k_out))]
-                elif has_straight:  # single turn lanes at the edges
+                elif has_straight and rb_out in straight_fed:  # single turn lanes at the edges
                     pairs = [(0, 0)] if movement == MOVEMENT_LEFT else [(k_in - 1, k_out - 1)]
+                elif has_straight:  # into a T junction's stem: left turns fill its left half
+                    half = k_out // 2
+                    pairs = ([(0, j) for j in range(max(half, 1))] if movement == MOVEMENT_LEFT
+                             else [(k_in - 1, j) for j in range(half, k_out)] or [(k_in - 1, 0)])
                 elif movement == MOVEMENT_LEFT:  # T junction stem: left half turns left
                     pairs = [(i, min(i, k_out - 1)) for i in range((k_in + 1) // 2)]
                 else:
@@ -400,6 +396,24 @@ def build_city(location: Location, config: CityConfig, rng: np.random.Generator)
                 crosswalks, walkways, walkway_polygons, carparks, road_segments, traffic_lights)
 
 
+def _movements(incoming: list[int], outgoing: list[int], lanes: dict[int, LaneObject],
+               roadblocks: dict[int, Roadblock], rb_road: dict[int, int]) -> dict[tuple[int, int], str]:
+    """The movement (straight / left / right) from each approach to each exit, U-turns excluded."""
+    out = {}
+    for rb_in in incoming:
+        h_in = float(pl.headings(lanes[roadblocks[rb_in].lanes[0]].points[-2:])[0])
+        for rb_out in outgoing:
+            if rb_road[rb_out] == rb_road[rb_in]:
+                continue
+            h_out = float(pl.headings(lanes[roadblocks[rb_out].lanes[0]].points[:2])[0])
+            turn = float(pl.wrap_angle(h_out - h_in))
+            if abs(turn) < np.radians(35):
+                out[(rb_in, rb_out)] = MOVEMENT_STRAIGHT
+            else:
+                out[(rb_in, rb_out)] = MOVEMENT_LEFT if turn > 0 else MOVEMENT_RIGHT
+    return out
+
+
 def _stop_polygon(left: np.ndarray, right: np.ndarray) -> shapely.Polygon:
     """A 1 m deep stop line across a roadblock, STOP_LINE_SETBACK_M before its end."""
     def at(line: np.ndarray, back_m: float) -> np.ndarray:
@@ -412,15 +426,21 @@ def _stop_polygon(left: np.ndarray, right: np.ndarray) -> shapely.Polygon:
 
 
 def _connector_curve(into: np.ndarray, out: np.ndarray) -> np.ndarray:
-    """A tangent-continuous cubic from the end of one lane to the start of the next, ~1 m steps."""
+    """A tangent-continuous cubic from the end of one lane to the start of the next.
+
+    The handles are those of a circular arc through the same turn angle (4/3 tan(angle/4) r),
+    so a symmetric turn is within 0.1 % of an arc and a straight connector is a straight line.
+    """
     p0, p3 = into[-1], out[0]
     d0 = into[-1] - into[-2]
     d3 = out[1] - out[0]
     d0 /= np.linalg.norm(d0)
     d3 /= np.linalg.norm(d3)
     chord = float(np.linalg.norm(p3 - p0))
-    handle = 0.39 * chord  # a cubic with this handle is within 0.1 % of a quarter circle
-    n = max(8, int(np.ceil(chord * 1.3)))
+    angle = abs(float(pl.wrap_angle(np.arctan2(d3[1], d3[0]) - np.arctan2(d0[1], d0[0]))))
+    ratio = (4 / 3) * np.tan(angle / 4) / (2 * np.sin(angle / 2)) if angle > 1e-6 else 1 / 3
+    handle = ratio * chord
+    n = max(8, int(np.ceil(chord * 6.0)))  # ~0.2 m steps: chords within 1.5 degrees of the tangent
     return pl.cubic_bezier(p0, p0 + d0 * handle, p3 - d3 * handle, p3, n)
 
 

@@ -67,7 +67,8 @@ def _col(raw: np.ndarray, valid: np.ndarray | None = None) -> pa.Array:
 
 
 def _ego_samples(rec: Recording, frame_us: np.ndarray, pose_us: np.ndarray) -> dict[str, np.ndarray]:
-    """The ego (box centre) at each pose time, interpolated between simulation frames."""
+    """The ego's box centre and heading at each pose time, between simulation frames (cubic
+    Hermite in position with the simulated velocities, linear in heading)."""
     e = rec.ego
     k = np.clip(np.searchsorted(frame_us, pose_us, side="right") - 1, 0, len(frame_us) - 2)
     span = (frame_us[k + 1] - frame_us[k]).astype(float)
@@ -77,11 +78,8 @@ def _ego_samples(rec: Recording, frame_us: np.ndarray, pose_us: np.ndarray) -> d
     h00, h10, h01, h11 = 2 * u**3 - 3 * u**2 + 1, u**3 - 2 * u**2 + u, -2 * u**3 + 3 * u**2, u**3 - u**2
     x = h00 * e["x"][k] + h10 * dt * vx[k] + h01 * e["x"][k + 1] + h11 * dt * vx[k + 1]
     y = h00 * e["y"][k] + h10 * dt * vy[k] + h01 * e["y"][k + 1] + h11 * dt * vy[k + 1]
-    dyaw = wrap_angle(e["yaw"][k + 1] - e["yaw"][k])
-    yaw = wrap_angle(e["yaw"][k] + u * dyaw)
-    lin = {name: (1 - u) * e[name][k] + u * e[name][k + 1] for name in ("v", "a")}
-    yaw_rate = dyaw / dt
-    return {"x": x, "y": y, "yaw": yaw, "v": lin["v"], "a": lin["a"], "yaw_rate": yaw_rate}
+    yaw = wrap_angle(e["yaw"][k] + u * wrap_angle(e["yaw"][k + 1] - e["yaw"][k]))
+    return {"x": x, "y": y, "yaw": yaw}
 
 
 def _actor_attributes(rec: Recording, actors: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -124,18 +122,24 @@ def write_log(spec: LogSpec, city: City, net: Network, rec: Recording, db_path: 
     cat_tok = make_tokens(name_key("category"), len(CATEGORIES))  # the same in every log, like a taxonomy
     log_col = _col(np.repeat(log_tok, n_pose, axis=0))
 
-    # ---- ego_pose: rear axle, body-frame velocity and acceleration
+    # ---- ego_pose: the rear axle, with body-frame velocity and acceleration of that point
+    # (differentiated from its path, so a turning car's rear axle has the small lateral velocity
+    # that its geometry implies)
     eg = _ego_samples(rec, frame_us, pose_us)
     qw, qx, qy, qz = quaternion_from_yaw(eg["yaw"])
     c, s = np.cos(eg["yaw"]), np.sin(eg["yaw"])
+    rx = ox + eg["x"] - EGO_REAR_AXLE_TO_CENTER_M * c
+    ry = oy + eg["y"] - EGO_REAR_AXLE_TO_CENTER_M * s
+    t_s = (pose_us - t0) / 1e6
+    gvx, gvy = np.gradient(rx, t_s), np.gradient(ry, t_s)
+    gax, gay = np.gradient(gvx, t_s), np.gradient(gvy, t_s)
     zeros = np.zeros(n_pose)
     ego_pose = pa.table({
-        "token": _col(pose_tok), "timestamp": pose_us,
-        "x": ox + eg["x"] - EGO_REAR_AXLE_TO_CENTER_M * c, "y": oy + eg["y"] - EGO_REAR_AXLE_TO_CENTER_M * s,
+        "token": _col(pose_tok), "timestamp": pose_us, "x": rx, "y": ry,
         "z": np.full(n_pose, alt), "qw": qw, "qx": qx, "qy": qy, "qz": qz,
-        "vx": eg["v"], "vy": zeros, "vz": zeros,
-        "acceleration_x": eg["a"], "acceleration_y": eg["v"] * eg["yaw_rate"], "acceleration_z": zeros,
-        "angular_rate_x": zeros, "angular_rate_y": zeros, "angular_rate_z": eg["yaw_rate"],
+        "vx": c * gvx + s * gvy, "vy": -s * gvx + c * gvy, "vz": zeros,
+        "acceleration_x": c * gax + s * gay, "acceleration_y": -s * gax + c * gay, "acceleration_z": zeros,
+        "angular_rate_x": zeros, "angular_rate_y": zeros, "angular_rate_z": np.gradient(np.unwrap(eg["yaw"]), t_s),
         "epsg": np.full(n_pose, spec.location.epsg, dtype=np.int64), "log_token": log_col,
     })
 

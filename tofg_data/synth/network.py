@@ -27,6 +27,7 @@ class Polylines:
     start: np.ndarray  # (M,) first vertex of each polyline
     end: np.ndarray  # (M,) one past the last vertex
     length: np.ndarray  # (M,)
+    tangent: np.ndarray  # (K, 2) unit tangent at each vertex (mean of the adjacent segments)
     _key: np.ndarray  # (K,) arc length + base offset of the polyline
     _base: np.ndarray  # (M,)
 
@@ -38,10 +39,15 @@ class Polylines:
         sizes = np.array([len(p) for p in lines])
         start = np.concatenate([[0], np.cumsum(sizes)[:-1]])
         key = np.concatenate([c + b for c, b in zip(cums, base)])
-        return cls(np.vstack(lines), start, start + sizes, length, key, base)
+        tangent = np.vstack([pl.left_normals(p) @ np.array([[0.0, -1.0], [1.0, 0.0]]) for p in lines])
+        return cls(np.vstack(lines), start, start + sizes, length, tangent, key, base)
 
     def locate(self, index: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(x, y, heading) at arc length ``s`` (clipped to the line) along polylines ``index``."""
+        """(x, y, heading) at arc length ``s`` (clipped to the line) along polylines ``index``.
+
+        Heading blends the vertex tangents, so it turns smoothly along a curve instead of
+        jumping at each vertex.
+        """
         s = np.clip(s, 0.0, self.length[index])
         q = self._base[index] + s
         i = np.searchsorted(self._key, q, side="right") - 1
@@ -50,7 +56,7 @@ class Polylines:
         span = self._key[i + 1] - self._key[i]
         t = ((q - self._key[i]) / np.where(span > 0, span, 1.0))[:, None]
         xy = p0 + t * (p1 - p0)
-        d = p1 - p0
+        d = (1 - t) * self.tangent[i] + t * self.tangent[i + 1]
         return xy[:, 0], xy[:, 1], np.arctan2(d[:, 1], d[:, 0])
 
 

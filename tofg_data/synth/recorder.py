@@ -28,6 +28,7 @@ from tofg_data.synth.traffic import LaneChange, TrafficConfig, TrafficSim
 
 # actor ids: simulated vehicles keep their index (the ego is 0), then pedestrians, then statics
 PED_BASE, STATIC_BASE = 1_000_000, 2_000_000
+LIGHTS_RANGE_M = 60.0  # statuses are recorded for intersections whose centre is this close
 
 
 @dataclass(frozen=True)
@@ -123,6 +124,10 @@ def simulate_log(spec: LogSpec, city: City, net: Network, signals: SignalPlan) -
     r2 = spec.perception_range_m**2
     near2 = NEAR_RADIUS_M**2
     boxes, ego, lights = _Columns(), _Columns(), _Columns()
+    centres = [inter.polygon.centroid for _, inter in sorted(city.intersections.items())]
+    inter_x = np.array([c.x for c in centres])
+    inter_y = np.array([c.y for c in centres])
+    signalised = net.is_connector & (signals.status(0.0) != NO_SIGNAL) & (net.intersection >= 0)
     for k in range(n + 1):
         x, y, h = sim.poses()
         progress = sim.lateral_progress()
@@ -163,10 +168,13 @@ def simulate_log(spec: LogSpec, city: City, net: Network, signals: SignalPlan) -
             vy=np.concatenate([sim.v[idx] * np.sin(h[idx]), pvy[pv], np.zeros(len(sv))]),
             lane=np.concatenate([lane, none]), other_lane=np.concatenate([other, none]),
         )
-        # lights of the intersection the ego is heading into or crossing
-        inter = net.intersection[sim.obj[0]]
-        if inter >= 0:
-            cons = np.flatnonzero((net.intersection == inter) & net.is_connector & (status != NO_SIGNAL))
+        # lights of the intersections near the ego and of the one it is heading into
+        near = (inter_x - ex) ** 2 + (inter_y - ey) ** 2 < LIGHTS_RANGE_M**2
+        ahead = net.intersection[sim.obj[0]]
+        if ahead >= 0:
+            near[ahead] = True
+        cons = np.flatnonzero(signalised & near[np.maximum(net.intersection, 0)])
+        if len(cons):
             lights.add(frame=np.full(len(cons), k), connector=net.fid[cons], status=status[cons])
         sim.step()
         peds.step(dt)

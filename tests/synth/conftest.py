@@ -1,0 +1,34 @@
+"""Small synthetic worlds shared by the synth tests (generated once per session)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from tofg_data.synth.generate import LOGS_DIR, MAPS_DIR, SynthConfig, generate
+
+# two cities, right- and left-hand traffic, exact (no perception noise)
+EXACT = SynthConfig(logs=2, duration_s=40, seed=3, locations=("us-nv-las-vegas-strip", "sg-one-north"), noise=False)
+
+
+class World:
+    def __init__(self, root: Path, config: SynthConfig, stats) -> None:
+        self.root = root
+        self.config = config
+        self.stats = stats
+        self.maps = root / MAPS_DIR
+        self.logs = sorted((root / LOGS_DIR).glob("*.db"))
+
+
+@pytest.fixture(scope="session")
+def exact_world(tmp_path_factory) -> World:
+    root = tmp_path_factory.mktemp("exact_world")
+    return World(root, EXACT, generate(root, EXACT))
+
+
+@pytest.fixture(scope="session")
+def noisy_world(tmp_path_factory) -> World:
+    config = SynthConfig(logs=1, duration_s=40, seed=4, density="busy", noise=True)
+    root = tmp_path_factory.mktemp("noisy_world")
+    return World(root, config, generate(root, config))

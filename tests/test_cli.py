@@ -1,0 +1,46 @@
+"""The command line: help, argument errors with exit codes, a small end-to-end synth run."""
+
+from __future__ import annotations
+
+from typer.testing import CliRunner
+
+from cli.data import app as data_app
+from cli.model import app as model_app
+
+runner = CliRunner()
+
+
+def test_synth_help_explains_the_world():
+    result = runner.invoke(data_app, ["synth", "--help"])
+    assert result.exit_code == 0
+    assert "IDM" in result.output and "--density" in result.output
+
+
+def test_bad_arguments_exit_non_zero_with_a_reason(tmp_path):
+    result = runner.invoke(data_app, ["synth", str(tmp_path), "--location", "atlantis"])
+    assert result.exit_code == 2 and "atlantis" in result.output and "sg-one-north" in result.output
+    result = runner.invoke(data_app, ["synth", str(tmp_path), "--density", "gridlock"])
+    assert result.exit_code == 2 and "density" in result.output
+    result = runner.invoke(data_app, ["synth", str(tmp_path), "--duration-s", "10"])
+    assert result.exit_code == 2
+
+
+def test_synth_with_report_then_stats(tmp_path):
+    result = runner.invoke(data_app, ["synth", str(tmp_path), "--logs", "1", "--duration-s", "30", "--report"])
+    assert result.exit_code == 0, result.output
+    assert "wrote 1 logs" in result.output and "per log" in result.output
+    result = runner.invoke(data_app, ["stats", str(tmp_path / "nuplan-v1.1" / "splits" / "mini"),
+                                      "--maps", str(tmp_path / "maps")])
+    assert result.exit_code == 0 and "us-nv-las-vegas-strip" in result.output
+
+
+def test_stats_names_a_broken_file(tmp_path):
+    bad = tmp_path / "2021.01.01.00.00.00_veh-01_00000_00030.db"
+    bad.write_bytes(b"not a database at all" * 100)
+    result = runner.invoke(data_app, ["stats", str(bad)])
+    assert result.exit_code == 1 and bad.name in result.output
+
+
+def test_model_device_reports_torch():
+    result = runner.invoke(model_app, ["device"])
+    assert result.exit_code == 0 and "torch" in result.output
