@@ -16,13 +16,16 @@ $(STAMP): pyproject.toml
 
 demo: $(STAMP)
 	rm -rf $(DEMO)
-	$(VENV)/bin/tofg-data synth $(DEMO)/nuplan --logs 2 --duration-s 120 --seed 0 --report
+	$(VENV)/bin/tofg-data synth $(DEMO)/nuplan --logs 4 --duration-s 120 --seed 0 --workers 2 \
+		--location us-nv-las-vegas-strip --location sg-one-north --report --plot
 
 test: $(STAMP)
 	$(PY) -m pytest -q
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_synth.py
+	$(PY) benchmarks/bench_log_db.py
+	$(PY) benchmarks/bench_maps.py
 
 clean:
 	rm -rf $(VENV) $(DEMO) .pytest_cache

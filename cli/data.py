@@ -75,6 +75,7 @@ def synth(
                                help="Perception-like noise on boxes and tracker breaks (off for exact tests)."),
     workers: int = typer.Option(1, "--workers", min=1, help="Logs simulated in parallel processes."),
     report: bool = typer.Option(False, "--report", help="Print per-log statistics at the end."),
+    plot: bool = typer.Option(False, "--plot", help="Write OUT/plots/<log>.png: the middle frame of each log on its map."),
 ) -> None:
     """Write a synthetic nuPlan world: maps of all four cities and logs in nuPlan's exact format.
 
@@ -110,6 +111,31 @@ def synth(
     )
     if report:
         _print_reports([out / LOGS_DIR / f"{s.log_name}.db" for s in stats], out / MAPS_DIR)
+    if plot:
+        from tofg_data.plots.log_frame import plot_log_frame
+
+        for s in stats:
+            png = plot_log_frame(out / LOGS_DIR / f"{s.log_name}.db", out / MAPS_DIR, out / "plots" / f"{s.log_name}.png")
+            console.print(f"picture: {png}")
+
+
+@app.command("plot")
+def plot_cmd(
+    db: Path = typer.Argument(..., help="A nuPlan log DB (.db), real or synthetic."),
+    maps: Path = typer.Option(..., "--maps", help="Maps root (holds nuplan-maps-v1.0.json)."),
+    out: Path = typer.Option(Path("frame.png"), "--out", help="PNG to write."),
+    at_s: float | None = typer.Option(None, "--at-s", help="Seconds into the log (default: the middle)."),
+    radius_m: float = typer.Option(80.0, "--radius-m", help="Half width of the view around the ego."),
+) -> None:
+    """Draw one frame of a log on its map: lanes, lights, crosswalks, every box, the ego's path."""
+    from tofg_data.plots.log_frame import plot_log_frame
+
+    try:
+        png = plot_log_frame(db, maps, out, at_s=at_s, radius_m=radius_m)
+    except NuPlanFormatError as exc:
+        console.print(f"[red]error:[/red] {exc}")
+        raise typer.Exit(1) from None
+    console.print(f"picture: {png}")
 
 
 @app.command()

@@ -26,9 +26,12 @@ def test_bad_arguments_exit_non_zero_with_a_reason(tmp_path):
 
 
 def test_synth_with_report_then_stats(tmp_path):
-    result = runner.invoke(data_app, ["synth", str(tmp_path), "--logs", "1", "--duration-s", "30", "--report"])
+    result = runner.invoke(data_app, ["synth", str(tmp_path), "--logs", "1", "--duration-s", "30", "--report",
+                                      "--plot"])
     assert result.exit_code == 0, result.output
     assert "wrote 1 logs" in result.output and "per log" in result.output
+    (png,) = (tmp_path / "plots").glob("*.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     result = runner.invoke(data_app, ["stats", str(tmp_path / "nuplan-v1.1" / "splits" / "mini"),
                                       "--maps", str(tmp_path / "maps")])
     assert result.exit_code == 0 and "us-nv-las-vegas-strip" in result.output

@@ -7,6 +7,7 @@ import pytest
 
 from tofg_data.nuplan.locations import location
 from tofg_data.synth.city import FID_BASE, CityConfig, build_city
+from tofg_data.nuplan.quaternion import wrap_angle
 from tofg_data.synth import polyline as pl
 
 
@@ -26,8 +27,8 @@ def test_every_lane_continues_and_connectors_join_lane_ends_smoothly(city):
         # tangent-continuous: the first chord of a sampled curve deviates from the end tangent by
         # about half the turn between its first two chords, so no more than that turn
         h = pl.headings(obj.points)
-        assert abs(pl.wrap_angle(h[0] - pl.headings(into.points)[-1])) <= abs(pl.wrap_angle(h[1] - h[0])) + 1e-9
-        assert abs(pl.wrap_angle(h[-1] - pl.headings(out.points)[0])) <= abs(pl.wrap_angle(h[-1] - h[-2])) + 1e-9
+        assert abs(wrap_angle(h[0] - pl.headings(into.points)[-1])) <= abs(wrap_angle(h[1] - h[0])) + 1e-9
+        assert abs(wrap_angle(h[-1] - pl.headings(out.points)[0])) <= abs(wrap_angle(h[-1] - h[-2])) + 1e-9
 
 
 def test_neighbours_are_consistent_and_lane_index_runs_left_to_right(city):

@@ -10,6 +10,7 @@ from tofg_data.synth.city import CityConfig, build_city
 from tofg_data.synth.network import build_network
 from tofg_data.synth.signals import ALL_RED_S, GREEN, RED, YELLOW, YELLOW_S, build_signal_plan
 from tofg_data.synth.traffic import STOP_SIGN, TrafficConfig, TrafficSim
+from tofg_data.nuplan.quaternion import wrap_angle
 from tofg_data.synth import polyline as pl
 
 
@@ -27,7 +28,7 @@ def _axis_of(city, inter):
     axes = {}
     for rb in inter.approaches:
         for other, axis in list(axes.items()):
-            if abs(abs(float(pl.wrap_angle(heading[rb] - heading[other]))) - np.pi) < np.radians(40):
+            if abs(abs(float(wrap_angle(heading[rb] - heading[other]))) - np.pi) < np.radians(40):
                 axes[rb] = axis
                 break
         else:

@@ -19,6 +19,8 @@ import shapely
 import shapely.affinity
 
 from tofg_data.nuplan.locations import Location
+from tofg_data.nuplan.projection import lonlat_to_utm
+from tofg_data.nuplan.quaternion import wrap_angle
 from tofg_data.synth import polyline as pl
 
 # id ranges per feature kind: five-digit ids like real maps, lanes and connectors (and roadblocks
@@ -163,8 +165,6 @@ class _Ids:
 
 def build_city(location: Location, config: CityConfig, rng: np.random.Generator) -> City:
     """Generate the city of one location from ``rng`` (same seed, same city)."""
-    from tofg_data.nuplan.projection import lonlat_to_utm
-
     ox, oy = lonlat_to_utm(np.array([location.origin_lon_lat[0]]), np.array([location.origin_lon_lat[1]]),
                            location.epsg)
     origin = (float(np.round(ox[0])), float(np.round(oy[0])))
@@ -406,7 +406,7 @@ def _movements(incoming: list[int], outgoing: list[int], lanes: dict[int, LaneOb
             if rb_road[rb_out] == rb_road[rb_in]:
                 continue
             h_out = float(pl.headings(lanes[roadblocks[rb_out].lanes[0]].points[:2])[0])
-            turn = float(pl.wrap_angle(h_out - h_in))
+            turn = float(wrap_angle(h_out - h_in))
             if abs(turn) < np.radians(35):
                 out[(rb_in, rb_out)] = MOVEMENT_STRAIGHT
             else:
@@ -437,7 +437,7 @@ def _connector_curve(into: np.ndarray, out: np.ndarray) -> np.ndarray:
     d0 /= np.linalg.norm(d0)
     d3 /= np.linalg.norm(d3)
     chord = float(np.linalg.norm(p3 - p0))
-    angle = abs(float(pl.wrap_angle(np.arctan2(d3[1], d3[0]) - np.arctan2(d0[1], d0[0]))))
+    angle = abs(float(wrap_angle(np.arctan2(d3[1], d3[0]) - np.arctan2(d0[1], d0[0]))))
     ratio = (4 / 3) * np.tan(angle / 4) / (2 * np.sin(angle / 2)) if angle > 1e-6 else 1 / 3
     handle = ratio * chord
     n = max(8, int(np.ceil(chord * 6.0)))  # ~0.2 m steps: chords within 1.5 degrees of the tangent
@@ -461,7 +461,7 @@ def _plan_signals(inter: Intersection, lanes: dict[int, LaneObject], roadblocks:
     axes: list[list[int]] = []
     for rb in inter.approaches:
         for axis in axes:
-            if abs(abs(float(pl.wrap_angle(headings_in[rb] - headings_in[axis[0]]))) - np.pi) < np.radians(40):
+            if abs(abs(float(wrap_angle(headings_in[rb] - headings_in[axis[0]]))) - np.pi) < np.radians(40):
                 axis.append(rb)
                 break
         else:

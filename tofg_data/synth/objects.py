@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 
+from tofg_data.nuplan.quaternion import wrap_angle
 from tofg_data.synth.city import City
 from tofg_data.synth.network import Polylines
 
@@ -45,8 +46,7 @@ class Pedestrians:
     def poses(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """x, y, heading and global velocity (vx, vy) of every pedestrian."""
         x, y, h = self.lines.locate(self.line, self.s)
-        h = np.where(self.speed < 0, h + np.pi, h)
-        h = (h + np.pi) % (2 * np.pi) - np.pi
+        h = wrap_angle(np.where(self.speed < 0, h + np.pi, h))
         speed = np.abs(self.speed)
         return x, y, h, speed * np.cos(h), speed * np.sin(h)
 

@@ -53,8 +53,3 @@ def cubic_bezier(p0, p1, p2, p3, n: int) -> np.ndarray:
     t = np.linspace(0.0, 1.0, n)[:, None]
     u = 1.0 - t
     return u**3 * p0 + 3 * u**2 * t * p1 + 3 * u * t**2 * p2 + t**3 * p3
-
-
-def wrap_angle(a: np.ndarray | float) -> np.ndarray:
-    """Angles wrapped to [-pi, pi)."""
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi

@@ -1,0 +1,1 @@
+"""Pictures of nuPlan-format data (PNG, matplotlib's Agg backend: no display needed)."""
