@@ -36,18 +36,27 @@ def _write_parquet(table: pa.Table, path: Path) -> None:
     os.replace(tmp, path)
 
 
+def _hex_or_null(raw: np.ndarray, valid: np.ndarray) -> pa.Array:
+    values = hex_tokens(raw).astype(object)
+    values[~valid] = None
+    return pa.array(values, pa.string())
+
+
 def write_sidecars(db_path: Path, rec: Recording, lidar_us: np.ndarray, pc_tok: np.ndarray,
                    box_tok_of_row: np.ndarray, track_tok_of_row: np.ndarray, t0_us: int) -> None:
-    """Write both sidecars; ``*_of_row`` arrays are aligned with the recording's box rows."""
+    """Write both sidecars; ``*_of_row`` arrays are aligned with the recording's box rows (which
+    are the DB's lidar_box rows)."""
     n = rec.n_frames
     vehicles = np.flatnonzero((rec.lane >= 0) & (rec.actor < PED_BASE))
     ego = rec.ego
     frames = np.concatenate([rec.frame[vehicles], np.arange(n)])
+    rows = np.concatenate([vehicles, np.zeros(n, np.int64)])
+    is_box = np.arange(len(rows)) < len(vehicles)  # the ego's rows have no box
     lanes = pa.table({
         "lidar_pc_token": hex_tokens(pc_tok[frames]),
         "timestamp_us": lidar_us[frames],
-        "lidar_box_token": pa.array(list(hex_tokens(box_tok_of_row[vehicles])) + [None] * n, pa.string()),
-        "track_token": pa.array(list(hex_tokens(track_tok_of_row[vehicles])) + [None] * n, pa.string()),
+        "lidar_box_token": _hex_or_null(box_tok_of_row[rows], is_box),
+        "track_token": _hex_or_null(track_tok_of_row[rows], is_box),
         "actor_id": np.concatenate([rec.actor[vehicles], np.full(n, EGO_ACTOR)]),
         "is_ego": np.concatenate([np.zeros(len(vehicles), bool), np.ones(n, bool)]),
         "lane_id": np.concatenate([rec.lane[vehicles], ego["lane"][:n]]),
@@ -63,23 +72,18 @@ def write_sidecars(db_path: Path, rec: Recording, lidar_us: np.ndarray, pc_tok: 
     crossing = np.array([lc.crossing_s for lc in events])
     end = np.array([lc.end_s for lc in events])
     actor = np.array([lc.vehicle for lc in events], dtype=np.int64)
-    # the track that was visible at the crossing, if any (a tracker's id for the actor then)
-    cross_frame = np.round((crossing - rec.t_record_s) / rec.dt_s).astype(np.int64)
-    key = rec.actor * (n + 1) + rec.frame
-    order = np.argsort(key)
-    q = actor * (n + 1) + cross_frame
-    pos = np.clip(np.searchsorted(key[order], q), 0, max(len(order) - 1, 0))
-    found = np.zeros(len(q), bool) if not len(order) else (key[order][pos] == q) & (actor != EGO_ACTOR)
-    observed = found | (actor == EGO_ACTOR)
+    # the track that was in range at the crossing, if any (the tracker's id for the actor then)
+    row = rec.row_of(actor, np.round((crossing - rec.t_record_s) / rec.dt_s).astype(np.int64))
+    observed = (row >= 0) | (actor == EGO_ACTOR)
     events = [lc for lc, keep in zip(events, observed) if keep]
-    start, crossing, end, actor = start[observed], crossing[observed], end[observed], actor[observed]
-    track = [hex_tokens(track_tok_of_row[order[p:p + 1]])[0] if f else None
-             for p, f in zip(pos[observed], found[observed])]
+    start, crossing, end, actor, row = start[observed], crossing[observed], end[observed], actor[observed], row[observed]
+    track = _hex_or_null(track_tok_of_row[np.maximum(row, 0)] if len(track_tok_of_row) else np.zeros((len(row), 8),
+                         np.uint8), row >= 0)
     net = rec.sim.net
     changes = pa.table({
         "actor_id": actor,
         "is_ego": actor == EGO_ACTOR,
-        "track_token_at_crossing": pa.array(track, pa.string()),
+        "track_token_at_crossing": track,
         "from_lane_id": np.array([net.fid[lc.from_object] for lc in events], dtype=np.int64),
         "to_lane_id": np.array([net.fid[lc.to_object] for lc in events], dtype=np.int64),
         "direction": pa.array([lc.direction for lc in events], pa.string()),

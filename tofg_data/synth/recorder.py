@@ -8,6 +8,7 @@ into nuPlan's tables is ``log_tables.py``'s job.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -29,6 +30,7 @@ from tofg_data.synth.traffic import LaneChange, TrafficConfig, TrafficSim
 # actor ids: simulated vehicles keep their index (the ego is 0), then pedestrians, then statics
 PED_BASE, STATIC_BASE = 1_000_000, 2_000_000
 LIGHTS_RANGE_M = 60.0  # statuses are recorded for intersections whose centre is this close
+BOX_FIELDS = ("frame", "actor", "x", "y", "yaw", "vx", "vy", "lane", "other_lane")
 
 
 @dataclass(frozen=True)
@@ -78,6 +80,21 @@ class Recording:
     @property
     def lane_changes(self) -> list[LaneChange]:
         return self.sim.lane_changes
+
+    def reordered(self, order: np.ndarray) -> Recording:
+        """The same recording with its box rows in ``order``."""
+        rows = {name: getattr(self, name)[order] for name in BOX_FIELDS}
+        return dataclasses.replace(self, **rows)
+
+    def row_of(self, actor: np.ndarray, frame: np.ndarray) -> np.ndarray:
+        """Box row of each (actor, frame), -1 where that actor was not in range then."""
+        key = self.actor * (self.n_frames + 1) + self.frame
+        order = np.argsort(key)
+        q = np.asarray(actor) * (self.n_frames + 1) + np.asarray(frame)
+        if not len(order):
+            return np.full(q.shape, -1, dtype=np.int64)
+        pos = np.minimum(np.searchsorted(key[order], q), len(order) - 1)
+        return np.where((key[order][pos] == q) & (np.asarray(actor) >= 0), order[pos], -1)
 
 
 @dataclass
