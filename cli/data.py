@@ -25,37 +25,24 @@ LOCATION_NAMES = ", ".join(loc.map_name for loc in LOCATIONS)
 
 
 def _print_reports(db_paths: list[Path], maps_root: Path | None) -> None:
-    from tofg_data.nuplan.map_reader import read_map
-    from tofg_data.synth.report import log_report
+    from tofg_data.synth.report import log_reports
 
-    maps = {}
-    table = Table(title="per log", show_lines=False)
+    table = Table(title="per log")
     for col in ("log", "location", "duration s", "objects/frame (max)", "vehicles/frame", "ego m/s",
                 "vehicles m/s", "ego LC/h", "others LC/h", "ego intersections", "lights g/y/r/u", "DB MB"):
-        table.add_column(col, justify="right" if col not in ("log", "location") else "left")
-    for path in db_paths:
-        report = None
-        if maps_root is not None:
-            from tofg_data.nuplan.log_db import LogDB
+        table.add_column(col, justify="left" if col in ("log", "location") else "right")
 
-            with LogDB(path) as db:
-                name = db.log().map_version
-            if name not in maps:
-                maps[name] = read_map(maps_root, name)
-        report = log_report(path, maps)
-        lights = report.light_states
+    def opt(v: float | int | None, fmt: str) -> str:
+        return "-" if v is None else format(v, fmt)
 
-        def opt(v: float | int | None, fmt: str) -> str:
-            return "-" if v is None else format(v, fmt)
-
+    for r in log_reports(db_paths, maps_root):
+        lights = r.light_states
         table.add_row(
-            report.log_name, report.location, f"{report.duration_s:.1f}",
-            f"{report.objects_per_frame_mean:.1f} ({report.objects_per_frame_max})",
-            f"{report.vehicles_per_frame_mean:.1f}", f"{report.ego_speed_mean_mps:.2f}",
-            f"{report.vehicle_speed_mean_mps:.2f}", opt(report.ego_lane_changes_per_hour, ".1f"),
-            opt(report.other_lane_changes_per_hour, ".0f"), opt(report.ego_intersections, "d"),
-            f"{lights['green']}/{lights['yellow']}/{lights['red']}/{lights['unknown']}",
-            f"{report.db_bytes / 1e6:.1f}",
+            r.log_name, r.location, f"{r.duration_s:.1f}", f"{r.objects_per_frame_mean:.1f} ({r.objects_per_frame_max})",
+            f"{r.vehicles_per_frame_mean:.1f}", f"{r.ego_speed_mean_mps:.2f}", f"{r.vehicle_speed_mean_mps:.2f}",
+            opt(r.ego_lane_changes_per_hour, ".1f"), opt(r.other_lane_changes_per_hour, ".0f"),
+            opt(r.ego_intersections, "d"),
+            f"{lights['green']}/{lights['yellow']}/{lights['red']}/{lights['unknown']}", f"{r.db_bytes / 1e6:.1f}",
         )
     console.print(table)
 

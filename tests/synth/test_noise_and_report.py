@@ -9,7 +9,7 @@ import shapely
 from tofg_data.nuplan.log_db import LogDB
 from tofg_data.nuplan.map_reader import read_map
 from tofg_data.synth.ground_truth import sidecar_paths
-from tofg_data.synth.report import log_report
+from tofg_data.synth.report import log_report, log_reports
 
 
 def test_noisy_boxes_scatter_around_true_lanes_and_tracks_break(noisy_world):
@@ -37,14 +37,10 @@ def test_busy_density_reaches_nuplan_like_object_counts(noisy_world):
 
 
 def test_report_of_exact_world_counts_what_the_sidecars_say(exact_world):
-    maps = {}
-    for path in exact_world.logs:
+    for path, report in zip(exact_world.logs, log_reports(exact_world.logs, exact_world.maps)):
         with LogDB(path) as db:
-            name = db.log().map_version
             n_boxes = db.boxes().height
             n_frames = db.lidar_pcs().height
-        maps.setdefault(name, read_map(exact_world.maps, name))
-        report = log_report(path, maps)
         changes = pl.read_parquet(sidecar_paths(path)[1]).filter(pl.col("complete"))
         hours = report.duration_s / 3600
         assert report.objects_per_frame_mean * report.frames == n_boxes and report.frames == n_frames

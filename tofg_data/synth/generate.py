@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta, timezone
 from pathlib import Path
@@ -112,15 +113,9 @@ def generate(out: Path, config: SynthConfig, workers: int = 1,
     logs_dir.mkdir(parents=True, exist_ok=True)
     jobs = [(config, spec, logs_dir) for spec in log_specs(config)]
     stats: list[LogStats] = []
-    if workers <= 1:
-        results = map(_make_log, jobs)
-    else:
-        pool = ProcessPoolExecutor(max_workers=workers)
-        results = pool.map(_make_log, jobs)
-    for s in results:
-        stats.append(s)
-        if on_log_done:
-            on_log_done(s)
-    if workers > 1:
-        pool.shutdown()
+    with ProcessPoolExecutor(max_workers=workers) if workers > 1 else nullcontext() as pool:
+        for s in (pool.map(_make_log, jobs) if pool else map(_make_log, jobs)):
+            stats.append(s)
+            if on_log_done:
+                on_log_done(s)
     return stats

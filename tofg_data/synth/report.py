@@ -15,6 +15,7 @@ import polars as pl
 
 from tofg_data.nuplan.log_db import LogDB
 from tofg_data.nuplan.map_model import NuPlanMap
+from tofg_data.nuplan.map_reader import read_map
 from tofg_data.nuplan.schema import TRAFFIC_LIGHT_STATUSES
 from tofg_data.synth.ground_truth import sidecar_paths
 
@@ -37,6 +38,20 @@ class LogReport:
     ego_intersections: int | None
     light_states: dict[str, int]
     db_bytes: int
+
+
+def log_reports(db_paths: list[Path], maps_root: Path | None = None) -> list[LogReport]:
+    """Reports of many logs, each city's map read once (if ``maps_root`` is given)."""
+    maps: dict[str, NuPlanMap] = {}
+    out = []
+    for path in db_paths:
+        if maps_root is not None:
+            with LogDB(path) as db:
+                name = db.log().map_version
+            if name not in maps:
+                maps[name] = read_map(Path(maps_root), name)
+        out.append(log_report(path, maps))
+    return out
 
 
 def log_report(db_path: Path, maps: dict[str, NuPlanMap] | None = None) -> LogReport:

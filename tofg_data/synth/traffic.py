@@ -213,6 +213,9 @@ class TrafficSim:
         for d in range(3):
             o = self._next_after(k, o)
             self.plan[k, d] = o
+        self._forget_passed_targets(k)
+
+    def _forget_passed_targets(self, k: int) -> None:
         keep = {int(self.obj[k])} | {int(p) for p in self.plan[k]}
         self.targets[k] = {ln: t for ln, t in self.targets[k].items() if ln in keep}
 
@@ -410,8 +413,7 @@ class TrafficSim:
             self.sign_state[k] = 0
             self.plan[k, :-1] = self.plan[k, 1:]
             self.plan[k, -1] = self._next_after(k, int(self.plan[k, -2]))
-            keep = {nxt} | {int(p) for p in self.plan[k]}
-            self.targets[k] = {ln: t for ln, t in self.targets[k].items() if ln in keep}
+            self._forget_passed_targets(k)
 
     # ---------------------------------------------------------------- lane changes
     def _around(self, lane: int, s: float) -> tuple[int, float, int, float]:
