@@ -10,7 +10,7 @@ import shapely
 from tofg_data.nuplan.log_db import LogDB
 from tofg_data.nuplan.map_reader import read_map
 from tofg_data.synth.ground_truth import sidecar_paths
-from tofg_data.synth.traffic import EGO_REAR_AXLE_TO_CENTER_M
+from tofg_data.nuplan.vehicle import EGO_REAR_AXLE_TO_CENTER_M
 
 
 @pytest.fixture(scope="module", params=[0, 1], ids=["log0", "log1"])

@@ -15,13 +15,13 @@ import shapely
 
 from tofg_data.nuplan.log_db import LogDB
 from tofg_data.nuplan.map_reader import read_map
+from tofg_data.nuplan.vehicle import EGO_LENGTH_M, EGO_REAR_AXLE_TO_CENTER_M, EGO_WIDTH_M
 
 CATEGORY_COLOURS = {
     "vehicle": "#1f77b4", "bicycle": "#9467bd", "pedestrian": "#d62728", "traffic_cone": "#ff7f0e",
     "barrier": "#8c564b", "czone_sign": "#e377c2", "generic_object": "#7f7f7f",
 }
 LIGHT_COLOURS = {"green": "#2ca02c", "yellow": "#ffbf00", "red": "#d62728"}
-EGO_LENGTH_M, EGO_WIDTH_M, EGO_REAR_TO_CENTER_M = 5.176, 2.297, 1.461
 
 
 def _box(x: float, y: float, yaw: float, length: float, width: float) -> np.ndarray:
@@ -50,8 +50,8 @@ def plot_log_frame(db_path: Path, maps_root: Path, out_png: Path, at_s: float | 
         lights = db.traffic_lights().filter(pl.col("lidar_pc_token") == frame["token"])
     pose = ego.filter(pl.col("token") == frame["ego_pose_token"]).row(0, named=True)
     m = read_map(maps_root, info.map_version)
-    cx = pose["x"] + EGO_REAR_TO_CENTER_M * np.cos(pose["yaw"])
-    cy = pose["y"] + EGO_REAR_TO_CENTER_M * np.sin(pose["yaw"])
+    cx = pose["x"] + EGO_REAR_AXLE_TO_CENTER_M * np.cos(pose["yaw"])
+    cy = pose["y"] + EGO_REAR_AXLE_TO_CENTER_M * np.sin(pose["yaw"])
     view = shapely.box(cx - radius_m, cy - radius_m, cx + radius_m, cy + radius_m)
 
     fig, ax = plt.subplots(figsize=(9, 9))

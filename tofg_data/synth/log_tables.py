@@ -19,6 +19,7 @@ from tofg_data.nuplan import calibration
 from tofg_data.nuplan.log_writer import write_log_db
 from tofg_data.nuplan.quaternion import quaternion_from_yaw, wrap_angle
 from tofg_data.nuplan.schema import CATEGORIES, LIDAR_CHANNEL, LIDAR_PERIOD_US
+from tofg_data.nuplan.vehicle import EGO_REAR_AXLE_TO_CENTER_M
 from tofg_data.synth import ground_truth
 from tofg_data.synth.city import City
 from tofg_data.synth.network import Network
@@ -26,7 +27,7 @@ from tofg_data.synth.recorder import PED_BASE, STATIC_BASE, LogSpec, Recording
 from tofg_data.synth.signals import STATUS_TEXT
 from tofg_data.synth.tags import EgoFrames, scenario_tags
 from tofg_data.synth.tokens import hex_tokens, make_tokens, name_key, token_array
-from tofg_data.synth.traffic import BICYCLE, EGO_REAR_AXLE_TO_CENTER_M
+from tofg_data.synth.traffic import BICYCLE
 
 EGO_POSE_PERIOD_US = 10_000
 SCENE_S = 20.0

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from tofg_data.nuplan.vehicle import EGO_HEIGHT_M, EGO_LENGTH_M, EGO_WIDTH_M
 from tofg_data.synth.network import CONTROL_CODES, MOVEMENT_CODES, Network
 from tofg_data.synth.signals import GREEN, RED, YELLOW, SignalPlan
 
@@ -34,9 +35,6 @@ CAR, BICYCLE = 0, 1
 # how vehicles pick their movement at the next intersection
 MOVEMENT_WEIGHTS = {MOVEMENT_CODES["straight"]: 0.6, MOVEMENT_CODES["left"]: 0.2, MOVEMENT_CODES["right"]: 0.2}
 EGO_MOVEMENT_WEIGHTS = {MOVEMENT_CODES["straight"]: 0.4, MOVEMENT_CODES["left"]: 0.3, MOVEMENT_CODES["right"]: 0.3}
-# Chrysler Pacifica, the nuPlan vehicle (nuplan/common/actor_state/vehicle_parameters.py)
-EGO_LENGTH_M, EGO_WIDTH_M, EGO_HEIGHT_M = 5.176, 2.297, 1.777
-EGO_REAR_AXLE_TO_CENTER_M = 1.461
 
 
 @dataclass(frozen=True)
