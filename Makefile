@@ -18,6 +18,8 @@ demo: $(STAMP)
 	rm -rf $(DEMO)
 	$(VENV)/bin/tofg-data synth $(DEMO)/nuplan --logs 4 --duration-s 120 --seed 0 --workers 2 \
 		--location us-nv-las-vegas-strip --location sg-one-north --report --plot
+	$(VENV)/bin/tofg-data ingest $(DEMO)/nuplan/nuplan-v1.1/splits/mini --maps $(DEMO)/nuplan/maps \
+		--out $(DEMO)/scenes --workers 2
 
 test: $(STAMP)
 	$(PY) -m pytest -q
@@ -26,6 +28,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_synth.py
 	$(PY) benchmarks/bench_log_db.py
 	$(PY) benchmarks/bench_maps.py
+	$(PY) benchmarks/bench_ingest.py
 
 clean:
 	rm -rf $(VENV) $(DEMO) .pytest_cache

@@ -126,6 +126,62 @@ def plot_cmd(
 
 
 @app.command()
+def ingest(
+    inputs: list[Path] = typer.Argument(..., help="Log DBs (.db) or folders searched recursively for them."),
+    maps: Path = typer.Option(..., "--maps", help="Maps root (holds nuplan-maps-v1.0.json)."),
+    out: Path = typer.Option(..., "--out", help="Scenes folder: <table>/location=<map>/log=<log>/part-0.parquet."),
+    workers: int = typer.Option(1, "--workers", min=1, help="Logs ingested in parallel (local processes or Ray CPUs)."),
+    executor: str = typer.Option("local", "--executor", help="local (process pool) or ray (one task per log)."),
+    address: str | None = typer.Option(None, "--address", help="Ray cluster address (e.g. auto); none starts a local Ray."),
+    force: bool = typer.Option(False, "--force", help="Redo logs already ingested from the same content."),
+    keep_going: bool = typer.Option(True, "--keep-going/--fail-fast",
+                                    help="After a bad log, go on with the others (default) or stop."),
+) -> None:
+    """Turn nuPlan log DBs into hive-partitioned, zstd Parquet scenes (schema:
+    tofg_data/ingest/SCHEMA.md), plus each used map's lane graph once.
+
+    Incremental: logs already ingested from the same content and format version are skipped.
+    Each log appears whole or not at all. A bad log is reported with file, table, row and
+    reason; the others go on; the exit code is 1 if anything failed.
+    """
+    from tofg_data.ingest.ingest_log import FAILED
+    from tofg_data.ingest.run import IngestConfig, find_logs
+    from tofg_data.ingest.run import ingest as run_ingest
+
+    try:
+        n_logs = len(find_logs(inputs))
+    except (FileNotFoundError, ValueError) as exc:
+        console.print(f"[red]error:[/red] {exc}")
+        raise typer.Exit(2) from None
+    if executor not in ("local", "ray"):
+        console.print(f"[red]error:[/red] --executor must be local or ray, got {executor!r}")
+        raise typer.Exit(2)
+    config = IngestConfig(workers=workers, executor=executor, address=address, force=force, keep_going=keep_going)
+    with Progress(TextColumn("[bold]ingest"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  TextColumn("{task.description}"), console=console) as progress:
+        task = progress.add_task("", total=n_logs)
+
+        def done(o) -> None:
+            progress.update(task, advance=1, description=f"{o.log} {o.status}")
+            if o.status == FAILED:
+                where = ", ".join(f"{k} {v}" for k, v in (("table", o.table), ("column", o.column), ("row", o.row)) if v)
+                progress.console.print(f"[red]failed[/red] {o.db_path}{': ' + where if where else ''}: {o.reason}")
+
+        summary = run_ingest(inputs, maps, out, config, on_log_done=done)
+    table = Table(title=f"ingest into {out}")
+    for col in ("logs ok", "skipped", "failed", *summary.rows().keys(), "seconds", "peak RSS MB/worker"):
+        table.add_column(col, justify="right")
+    peak = max((o.peak_rss_mb for o in summary.outcomes), default=0.0)
+    table.add_row(str(summary.count("ok")), str(summary.count("skipped")), str(summary.count(FAILED)),
+                  *(f"{v:,}" for v in summary.rows().values()), f"{summary.seconds:.1f}", f"{peak:.0f}")
+    console.print(table)
+    for name, reason in summary.map_failures:
+        console.print(f"[red]map failed[/red] {name}: {reason}")
+    if summary.failed:
+        raise typer.Exit(1)
+
+
+@app.command()
 def stats(
     dbs: list[Path] = typer.Argument(..., help="Log DB files (.db) or folders of them."),
     maps: Path | None = typer.Option(None, "--maps", help="Maps root, to count intersections traversed."),

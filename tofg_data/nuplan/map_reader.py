@@ -93,9 +93,7 @@ def read_map(maps_root: Path, map_name: str) -> NuPlanMap:
     """
     root = Path(maps_root)
     version = _map_version(root, map_name)
-    gpkg = root / map_name / version / "map.gpkg"
-    if not gpkg.is_file():
-        raise NuPlanFormatError(gpkg, f"map file missing (listed as {map_name} version {version})")
+    gpkg = map_gpkg_path(root, map_name)
     try:
         con = sqlite3.connect(gpkg.resolve().as_uri() + "?mode=ro", uri=True)
     except sqlite3.Error as exc:
@@ -109,6 +107,16 @@ def read_map(maps_root: Path, map_name: str) -> NuPlanMap:
     finally:
         con.close()
     return _build_map(gpkg, map_name, version, epsg, layers)
+
+
+def map_gpkg_path(maps_root: Path, map_name: str) -> Path:
+    """``<maps_root>/<map_name>/<version>/map.gpkg``, checked to be listed and to exist."""
+    root = Path(maps_root)
+    version = _map_version(root, map_name)
+    gpkg = root / map_name / version / "map.gpkg"
+    if not gpkg.is_file():
+        raise NuPlanFormatError(gpkg, f"map file missing (listed as {map_name} version {version})")
+    return gpkg
 
 
 def _map_version(root: Path, map_name: str) -> str:

@@ -1,4 +1,4 @@
-"""Small synthetic worlds shared by the synth tests (generated once per session)."""
+"""Small synthetic worlds shared by the tests (generated once per session)."""
 
 from __future__ import annotations
 

@@ -1,0 +1,193 @@
+"""`tofg-data ingest`: counts, values, idempotence, bad logs, crashes, and Ray."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import pyarrow.parquet as pq
+import pytest
+from typer.testing import CliRunner
+
+from cli.data import app
+from tofg_data.ingest import scene_schema as S
+from tofg_data.ingest.ingest_log import FAILED, OK, SKIPPED
+from tofg_data.ingest.run import IngestConfig, ingest
+from tofg_data.nuplan.log_db import LogDB
+from tofg_data.nuplan.map_reader import read_map
+
+SOURCE_COUNTS = {"frames": "lidar_pc", "ego_poses": "ego_pose", "boxes": "lidar_box", "tracks": "track",
+                 "scenes": "scene", "traffic_lights": "traffic_light_status", "tags": "scenario_tag", "logs": "log"}
+
+
+def _tree(root: Path) -> dict[str, str]:
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def _table(out: Path, name: str, log: str | None = None) -> pl.DataFrame:
+    files = sorted((out / name).glob(f"location=*/log={log or '*'}/part-0.parquet"))
+    return pl.concat([pl.read_parquet(f) for f in files])
+
+
+@pytest.fixture(scope="module")
+def ingested(exact_world, tmp_path_factory):
+    out = tmp_path_factory.mktemp("scenes")
+    summary = ingest([exact_world.root], exact_world.maps, out)
+    return out, summary
+
+
+def test_every_log_ok_and_row_counts_equal_the_source(ingested, exact_world):
+    out, summary = ingested
+    assert [o.status for o in summary.outcomes] == [OK] * len(exact_world.logs)
+    for path in exact_world.logs:
+        con = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+        for table, source in SOURCE_COUNTS.items():
+            expected = con.execute(f"SELECT COUNT(*) FROM {source}").fetchone()[0]
+            assert _table(out, table, path.stem).height == expected, table
+        con.close()
+
+
+def test_values_round_trip(ingested, exact_world):
+    out, _ = ingested
+    path = exact_world.logs[0]
+    with LogDB(path) as db:
+        boxes, poses, frames = db.boxes(), db.ego_poses(), db.lidar_pcs()
+    got = _table(out, "boxes", path.stem).join(boxes, on="token", suffix="_db")
+    assert got.height == boxes.height
+    for a, b in (("x", "x"), ("y", "y"), ("yaw", "yaw"), ("frame_token", "lidar_pc_token"), ("track_token", "track_token")):
+        assert got[a].to_list() == got[f"{b}_db" if a == b else b].to_list()
+    f = _table(out, "frames", path.stem)
+    assert f["timestamp_us"].to_list() == frames["timestamp_us"].to_list()  # sorted by time, exact
+    linked = f.join(poses, left_on="ego_pose_token", right_on="token", suffix="_pose")
+    assert np.array_equal(linked["yaw"].to_numpy(), linked["yaw_pose"].to_numpy())
+    assert np.array_equal(linked["ax"].to_numpy(), linked["acceleration_x"].to_numpy())
+    assert all(len(t) == 16 for t in f["token"].to_list())
+    assert f["prev_token"][0] is None and f["next_token"][-1] is None
+    scenes = _table(out, "scenes", path.stem)
+    assert scenes["roadblock_ids"].dtype == pl.List(pl.Utf8) and scenes["frames"].sum() == f.height
+
+
+def test_files_carry_format_version_and_schema_and_scan_as_a_dataset(ingested):
+    out, _ = ingested
+    f = next((out / "boxes").rglob("part-0.parquet"))
+    meta = pq.read_schema(f).metadata
+    assert meta[S.METADATA_VERSION_KEY] == str(S.INGEST_FORMAT_VERSION).encode()
+    assert b'"unit": "m"' in meta[S.METADATA_SCHEMA_KEY]
+    scanned = pl.scan_parquet(out / "boxes" / "**" / "*.parquet", hive_partitioning=True) \
+        .group_by("location").agg(pl.len()).collect()
+    assert set(scanned["location"]) == {"us-nv-las-vegas-strip", "sg-one-north"}
+
+
+def test_maps_written_once_per_used_location(ingested, exact_world):
+    out, _ = ingested
+    for name in ("us-nv-las-vegas-strip", "sg-one-north"):
+        lanes = pl.read_parquet(out / "maps" / f"location={name}" / "lanes.parquet")
+        m = read_map(exact_world.maps, name)
+        assert lanes["id"].to_list() == m.lanes.id.tolist()
+        row = int(np.flatnonzero(~m.lanes.is_connector)[0])
+        assert lanes["successor_ids"][row].to_list() == m.lanes.id[m.lanes.successors(row)].tolist()
+    assert not (out / "maps" / "location=us-ma-boston").exists()
+
+
+def test_schema_page_documents_every_column():
+    page = (Path(S.__file__).parent / "SCHEMA.md").read_text()
+    for table in S.LOG_TABLES + S.MAP_TABLES:
+        section = page.split(f"## `{table.name}`")[1].split("\n## ")[0]
+        for c in table.columns:
+            assert f"| `{c.name}` | {c.type} |" in section, (table.name, c.name)
+
+
+def test_rerun_is_a_no_op_and_force_rewrites_identically(exact_world, tmp_path):
+    out = tmp_path / "scenes"
+    ingest([exact_world.root], exact_world.maps, out)
+    before = _tree(out)
+    mtimes = {p: p.stat().st_mtime_ns for p in out.rglob("*.parquet")}
+    again = ingest([exact_world.root], exact_world.maps, out)
+    assert [o.status for o in again.outcomes] == [SKIPPED] * len(exact_world.logs)
+    assert {p: p.stat().st_mtime_ns for p in out.rglob("*.parquet")} == mtimes
+    forced = ingest([exact_world.root], exact_world.maps, out, IngestConfig(force=True))
+    assert [o.status for o in forced.outcomes] == [OK] * len(exact_world.logs)
+    assert _tree(out) == before
+
+
+def test_a_bad_log_among_good_ones_is_reported_and_the_rest_go_on(exact_world, tmp_path):
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    for p in exact_world.logs:
+        shutil.copy(p, logs / p.name)
+    bad = logs / "2021.06.01.10.00.00_veh-99_00000_00040.db"
+    shutil.copy(exact_world.logs[0], bad)
+    con = sqlite3.connect(bad)
+    con.execute("UPDATE log SET logfile = ?", (bad.stem,))
+    con.execute("UPDATE ego_pose SET x = NULL WHERE rowid = 7")
+    con.commit()
+    con.close()
+    (logs / "2021.06.01.11.00.00_veh-98_00000_00040.db").write_bytes(b"not a database" * 100)
+    out = tmp_path / "scenes"
+    result = CliRunner().invoke(app, ["ingest", str(logs), "--maps", str(exact_world.maps), "--out", str(out)])
+    assert result.exit_code == 1
+    assert bad.name in result.output and "ego_pose" in result.output
+    assert "veh-98" in result.output
+    summary = ingest([logs], exact_world.maps, out)
+    by_log = {o.log: o for o in summary.outcomes}
+    assert by_log[bad.stem].status == FAILED and by_log[bad.stem].table == "ego_pose"
+    assert [by_log[p.stem].status for p in exact_world.logs] == [SKIPPED] * len(exact_world.logs)
+    assert not list(out.rglob(f"log={bad.stem}")) and not (out / "_logs" / f"{bad.stem}.json").exists()
+
+
+def _copies(exact_world, folder: Path, n: int) -> list[Path]:
+    """``n`` logs renamed from the exact world's (file name and log.logfile agree)."""
+    folder.mkdir()
+    out = []
+    for i in range(n):
+        src = exact_world.logs[i % len(exact_world.logs)]
+        dst = folder / f"2021.07.0{i + 1}.10.00.00_veh-{10 + i}_00000_00040.db"
+        shutil.copy(src, dst)
+        con = sqlite3.connect(dst)
+        con.execute("UPDATE log SET logfile = ?", (dst.stem,))
+        con.commit()
+        con.close()
+        out.append(dst)
+    return out
+
+
+def test_a_killed_run_then_a_rerun_gives_the_files_of_an_uninterrupted_run(exact_world, tmp_path):
+    logs = _copies(exact_world, tmp_path / "logs", 4)
+    reference = tmp_path / "reference"
+    ingest(logs, exact_world.maps, reference)
+    killed = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "cli.data", "ingest", *map(str, logs), "--maps", str(exact_world.maps),
+           "--out", str(killed)]
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    # kill it in the middle: once the first log is complete, while the next one is being written
+    while proc.poll() is None and time.monotonic() < deadline:
+        if any(not m.name.startswith("map.") for m in (killed / "_logs").glob("*.json")):
+            break
+        time.sleep(0.005)
+    assert proc.poll() is None, "the run finished before it could be killed"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    first = ingest(logs, exact_world.maps, killed)
+    assert SKIPPED in [o.status for o in first.outcomes]  # what was complete is kept
+    assert _tree(killed) == _tree(reference)
+
+
+def test_ray_and_the_local_pool_write_the_same_bytes(exact_world, tmp_path):
+    local = tmp_path / "local"
+    ray_out = tmp_path / "ray"
+    ingest([exact_world.root], exact_world.maps, local, IngestConfig(workers=2))
+    summary = ingest([exact_world.root], exact_world.maps, ray_out, IngestConfig(workers=2, executor="ray"))
+    assert [o.status for o in summary.outcomes] == [OK] * len(exact_world.logs)
+    assert _tree(ray_out) == _tree(local)

@@ -1,0 +1,28 @@
+"""A local process pool (or this process, for one worker)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from typing import TypeVar
+
+J = TypeVar("J")
+R = TypeVar("R")
+
+
+class LocalExecutor:
+    def __init__(self, workers: int) -> None:
+        self.workers = max(1, workers)
+
+    def map_unordered(self, fn: Callable[[J], R], jobs: Iterable[J]) -> Iterator[R]:
+        jobs = list(jobs)
+        if self.workers == 1:
+            yield from map(fn, jobs)
+            return
+        # one task per job; workers are recycled so memory stays bounded by one unit of work
+        with ProcessPoolExecutor(max_workers=self.workers, max_tasks_per_child=1) as pool:
+            pending = {pool.submit(fn, job) for job in jobs}
+            while pending:
+                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for future in done:
+                    yield future.result()

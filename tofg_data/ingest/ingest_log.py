@@ -1,0 +1,98 @@
+"""Ingest one log: the unit of work a local process or a Ray task runs."""
+
+from __future__ import annotations
+
+import resource
+import shutil
+import sqlite3
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from tofg_data.ingest import layout
+from tofg_data.ingest import scene_schema as S
+from tofg_data.ingest.fingerprint import Fingerprint, fingerprint
+from tofg_data.ingest.scene_tables import log_scene_tables
+from tofg_data.nuplan.errors import NuPlanFormatError
+from tofg_data.nuplan.log_db import LogDB
+from tofg_data.nuplan.map_reader import map_gpkg_path
+
+OK, SKIPPED, FAILED = "ok", "skipped", "failed"
+
+
+@dataclass(frozen=True)
+class LogJob:
+    db_path: Path
+    maps_root: Path
+    out: Path
+    force: bool = False
+
+
+@dataclass(frozen=True)
+class LogOutcome:
+    log: str
+    db_path: str
+    status: str
+    location: str | None = None
+    rows: dict[str, int] = field(default_factory=dict)
+    seconds: float = 0.0
+    peak_rss_mb: float = 0.0  # of the process that ran it
+    # a failure: the reader's error fields
+    reason: str | None = None
+    table: str | None = None
+    column: str | None = None
+    row: str | None = None
+
+
+def _peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _up_to_date(job: LogJob, log: str) -> tuple[bool, Fingerprint, dict | None]:
+    marker = layout.read_marker(job.out, log)
+    known = None
+    if marker and marker.get("format_version") == S.INGEST_FORMAT_VERSION:
+        known = Fingerprint.from_json(marker["fingerprint"])
+    current = fingerprint(job.db_path, known)
+    fresh = known is not None and current.same_content(known) and not job.force
+    return fresh, current, marker
+
+
+def ingest_log(job: LogJob) -> LogOutcome:
+    """Ingest ``job.db_path`` unless already ingested from the same content; never raises for a
+    bad log, it reports it."""
+    t0 = time.perf_counter()
+    log = job.db_path.stem
+    try:
+        fresh, fp, marker = _up_to_date(job, log)
+        if fresh:
+            return LogOutcome(log, str(job.db_path), SKIPPED, marker.get("location"), marker.get("rows", {}),
+                              time.perf_counter() - t0, _peak_rss_mb())
+        with LogDB(job.db_path) as db:
+            info = db.log()
+            if info.logfile != log:
+                raise NuPlanFormatError(job.db_path, f"log.logfile is {info.logfile!r} but the file is named {log!r}",
+                                        table="log", column="logfile")
+            map_gpkg_path(job.maps_root, info.map_version)  # the map must exist: fail now, not downstream
+            tables = log_scene_tables(db, fp.text)
+        staged = layout.staging_dir(job.out, log)
+        schemas = {t.name: t for t in S.LOG_TABLES}
+        try:
+            for name, table in tables.items():
+                layout.write_parquet(table, staged / name / layout.PART, schemas[name], fp.text)
+        except BaseException:
+            shutil.rmtree(staged, ignore_errors=True)
+            raise
+        rows = {name: t.num_rows for name, t in tables.items()}
+        layout.publish_log(job.out, staged, info.map_version, log, {
+            "log": log, "location": info.map_version, "format_version": S.INGEST_FORMAT_VERSION,
+            "fingerprint": fp.to_json(), "rows": rows,
+        })
+        return LogOutcome(log, str(job.db_path), OK, info.map_version, rows, time.perf_counter() - t0, _peak_rss_mb())
+    except NuPlanFormatError as exc:
+        return LogOutcome(log, str(job.db_path), FAILED, seconds=time.perf_counter() - t0, peak_rss_mb=_peak_rss_mb(),
+                          reason=exc.reason, table=exc.table, column=exc.column,
+                          row=None if exc.row is None else str(exc.row))
+    except (OSError, sqlite3.Error) as exc:
+        return LogOutcome(log, str(job.db_path), FAILED, seconds=time.perf_counter() - t0,
+                          peak_rss_mb=_peak_rss_mb(), reason=f"{type(exc).__name__}: {exc}")

@@ -1,0 +1,118 @@
+"""The ingest run: find logs, ingest each (locally or on Ray), write each used map once, and
+summarise. Incremental: a log already ingested from the same content and format is skipped."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from tofg_data.executors import make_executor
+from tofg_data.ingest import layout
+from tofg_data.ingest import scene_schema as S
+from tofg_data.ingest.fingerprint import fingerprint
+from tofg_data.ingest.ingest_log import FAILED, OK, SKIPPED, LogJob, LogOutcome, ingest_log
+from tofg_data.ingest.scene_tables import map_scene_tables
+from tofg_data.nuplan.errors import NuPlanFormatError
+from tofg_data.nuplan.map_reader import map_gpkg_path, read_map
+
+
+@dataclass(frozen=True)
+class IngestConfig:
+    """One ingest run's settings."""
+
+    workers: int = 1
+    executor: str = "local"
+    address: str | None = None
+    force: bool = False
+    keep_going: bool = True
+
+
+@dataclass(frozen=True)
+class IngestSummary:
+    outcomes: tuple[LogOutcome, ...]
+    map_failures: tuple[tuple[str, str], ...]  # (map name, reason)
+    seconds: float
+
+    def count(self, status: str) -> int:
+        return sum(o.status == status for o in self.outcomes)
+
+    @property
+    def failed(self) -> bool:
+        return self.count(FAILED) > 0 or bool(self.map_failures)
+
+    def rows(self) -> dict[str, int]:
+        total: dict[str, int] = {}
+        for o in self.outcomes:
+            if o.status == OK:
+                for k, v in o.rows.items():
+                    total[k] = total.get(k, 0) + v
+        return total
+
+
+def find_logs(inputs: Sequence[Path]) -> list[Path]:
+    """``.db`` files given or found below given folders, sorted; log names must be unique."""
+    found: dict[str, Path] = {}
+    for p in inputs:
+        p = Path(p)
+        if p.is_dir():
+            paths = sorted(p.rglob("*.db"))
+        elif p.is_file():
+            paths = [p]
+        else:
+            raise FileNotFoundError(f"{p}: no such file or folder")
+        for path in paths:
+            if path.stem in found and found[path.stem].resolve() != path.resolve():
+                raise ValueError(f"two logs named {path.stem}: {found[path.stem]} and {path}")
+            found[path.stem] = path
+    return [found[k] for k in sorted(found)]
+
+
+def _ingest_map(maps_root: Path, out: Path, map_name: str) -> None:
+    """Write one map's scene tables unless already written from the same gpkg content."""
+    gpkg = map_gpkg_path(maps_root, map_name)
+    folder = out / layout.MAPS / f"location={map_name}"
+    marker = layout.read_marker(out, f"map.{map_name}")
+    fp = fingerprint(gpkg)
+    if marker and marker.get("format_version") == S.INGEST_FORMAT_VERSION and \
+            marker.get("fingerprint", {}).get("blake2b") == fp.blake2b and all(
+            (folder / f"{t.name}.parquet").is_file() for t in S.MAP_TABLES):
+        return
+    tables = map_scene_tables(read_map(maps_root, map_name))
+    for t in S.MAP_TABLES:
+        tmp = folder / f".{t.name}.parquet.tmp"
+        layout.write_parquet(tables[t.name], tmp, t, fp.text)
+        tmp.replace(folder / f"{t.name}.parquet")
+    layout.write_atomic_json(layout.marker_path(out, f"map.{map_name}"), {
+        "map": map_name, "format_version": S.INGEST_FORMAT_VERSION,
+        "fingerprint": {"blake2b": fp.blake2b, "size": fp.size},
+        "rows": {t.name: tables[t.name].num_rows for t in S.MAP_TABLES},
+    })
+
+
+def ingest(inputs: Sequence[Path], maps_root: Path, out: Path, config: IngestConfig = IngestConfig(),
+           on_log_done: Callable[[LogOutcome], None] | None = None) -> IngestSummary:
+    """Ingest every log of ``inputs`` into ``out``; bad logs are reported, not raised."""
+    t0 = time.perf_counter()
+    out, maps_root = Path(out), Path(maps_root)
+    logs = find_logs(inputs)
+    out.mkdir(parents=True, exist_ok=True)
+    layout.clean_stale_staging(out)
+    jobs = [LogJob(p, maps_root, out, config.force) for p in logs]
+    outcomes = []
+    executor = make_executor(config.executor, config.workers, config.address)
+    for outcome in executor.map_unordered(ingest_log, jobs):
+        outcomes.append(outcome)
+        if on_log_done:
+            on_log_done(outcome)
+        if outcome.status == FAILED and not config.keep_going:
+            break
+    map_failures = []
+    for name in sorted({o.location for o in outcomes if o.status in (OK, SKIPPED) and o.location}):
+        try:
+            _ingest_map(maps_root, out, name)
+        except NuPlanFormatError as exc:
+            map_failures.append((name, str(exc)))
+    layout.clean_stale_staging(out)
+    return IngestSummary(tuple(sorted(outcomes, key=lambda o: o.log)), tuple(map_failures), time.perf_counter() - t0)
