@@ -6,6 +6,7 @@ import resource
 import shutil
 import sqlite3
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -18,6 +19,7 @@ from tofg_data.nuplan.log_db import LogDB
 from tofg_data.nuplan.map_reader import map_gpkg_path
 
 OK, SKIPPED, FAILED = "ok", "skipped", "failed"
+WRITE_THREADS = 2
 
 
 @dataclass(frozen=True)
@@ -78,8 +80,10 @@ def ingest_log(job: LogJob) -> LogOutcome:
         staged = layout.staging_dir(job.out, log)
         schemas = {t.name: t for t in S.LOG_TABLES}
         try:
-            for name, table in tables.items():
-                layout.write_parquet(table, staged / name / layout.PART, schemas[name], fp.text)
+            # Arrow releases the GIL while encoding: the tables' files are written side by side
+            with ThreadPoolExecutor(max_workers=WRITE_THREADS) as pool:
+                list(pool.map(lambda item: layout.write_parquet(item[1], staged / item[0] / layout.PART,
+                                                                schemas[item[0]], fp.text), tables.items()))
         except BaseException:
             shutil.rmtree(staged, ignore_errors=True)
             raise

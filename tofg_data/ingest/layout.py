@@ -64,7 +64,10 @@ def write_parquet(table: pa.Table, path: Path, schema: S.SceneTable, fingerprint
     table = table.replace_schema_metadata(meta)
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "wb") as f:
-        pq.write_table(table, f, compression="zstd", row_group_size=S.ROW_GROUP_ROWS, write_statistics=True)
+        # dictionaries only where values repeat: on unique tokens and noisy floats they cost
+        # 4x the write time and make files larger
+        pq.write_table(table, f, compression="zstd", row_group_size=S.ROW_GROUP_ROWS, write_statistics=True,
+                       use_dictionary=schema.dictionary_columns or False)
         f.flush()
         os.fsync(f.fileno())
 

@@ -76,7 +76,7 @@ def _ingest_map(maps_root: Path, out: Path, map_name: str) -> None:
     marker = layout.read_marker(out, f"map.{map_name}")
     fp = fingerprint(gpkg)
     if marker and marker.get("format_version") == S.INGEST_FORMAT_VERSION and \
-            marker.get("fingerprint", {}).get("blake2b") == fp.blake2b and all(
+            marker.get("fingerprint", {}).get("sha256") == fp.sha256 and all(
             (folder / f"{t.name}.parquet").is_file() for t in S.MAP_TABLES):
         return
     tables = map_scene_tables(read_map(maps_root, map_name))
@@ -86,7 +86,7 @@ def _ingest_map(maps_root: Path, out: Path, map_name: str) -> None:
         tmp.replace(folder / f"{t.name}.parquet")
     layout.write_atomic_json(layout.marker_path(out, f"map.{map_name}"), {
         "map": map_name, "format_version": S.INGEST_FORMAT_VERSION,
-        "fingerprint": {"blake2b": fp.blake2b, "size": fp.size},
+        "fingerprint": {"sha256": fp.sha256, "size": fp.size},
         "rows": {t.name: tables[t.name].num_rows for t in S.MAP_TABLES},
     })
 

@@ -23,6 +23,7 @@ class SceneColumn:
     type: pa.DataType
     unit: str  # "" where there is none
     doc: str
+    dictionary: bool = False  # dictionary-encode: only for columns with few distinct values
 
 
 @dataclass(frozen=True)
@@ -30,6 +31,10 @@ class SceneTable:
     name: str
     doc: str
     columns: tuple[SceneColumn, ...]
+
+    @property
+    def dictionary_columns(self) -> list[str]:
+        return [c.name for c in self.columns if c.dictionary]
 
     def arrow_schema(self) -> pa.Schema:
         return pa.schema([pa.field(c.name, c.type) for c in self.columns])
@@ -40,8 +45,8 @@ class SceneTable:
             {"name": c.name, "type": str(c.type), "unit": c.unit} for c in self.columns]})
 
 
-def _c(name: str, type_: pa.DataType, unit: str, doc: str) -> SceneColumn:
-    return SceneColumn(name, type_, unit, doc)
+def _c(name: str, type_: pa.DataType, unit: str, doc: str, dictionary: bool = False) -> SceneColumn:
+    return SceneColumn(name, type_, unit, doc, dictionary)
 
 
 F64, I64 = pa.float64(), pa.int64()
@@ -63,7 +68,7 @@ LOGS = SceneTable("logs", "one row per log", (
     _c("epsg", I64, "", "UTM zone of every x, y of the log"),
     _c("duration_s", F64, "s", "last minus first lidar frame time"),
     _c("frames", I64, "", "lidar frames"),
-    _c("source_fingerprint", pa.string(), "", "blake2b of the source DB bytes (see SCHEMA.md)"),
+    _c("source_fingerprint", pa.string(), "", "SHA-256 of the source DB bytes (see SCHEMA.md)"),
 ))
 SCENES = SceneTable("scenes", "one row per nuPlan scene, in name order", (
     _c("token", TOKEN, "", "scene.token"),
@@ -80,7 +85,7 @@ SCENES = SceneTable("scenes", "one row per nuPlan scene, in name order", (
 FRAMES = SceneTable("frames", "one row per lidar frame (20 Hz) with the ego state of its linked pose", (
     _c("token", TOKEN, "", "lidar_pc.token (the devkit's scenario token)"),
     _c("timestamp_us", I64, "us", "lidar_pc.timestamp: the time of the frame and of its ego state"),
-    _c("scene_token", TOKEN, "", "lidar_pc.scene_token"),
+    _c("scene_token", TOKEN, "", "lidar_pc.scene_token", dictionary=True),
     _c("prev_token", TOKEN, "", "previous frame (NULL at the start)"),
     _c("next_token", TOKEN, "", "next frame (NULL at the end)"),
     _c("ego_pose_token", TOKEN, "", "the linked (nearest) ego pose"),
@@ -111,7 +116,7 @@ EGO_POSES = SceneTable("ego_poses", "every ego pose (~100 Hz), sorted by time", 
 ))
 TRACKS = SceneTable("tracks", "one row per track", (
     _c("token", TOKEN, "", "track.token"),
-    _c("category", pa.string(), "", "one of the 7 nuPlan category names"),
+    _c("category", pa.string(), "", "one of the 7 nuPlan category names", dictionary=True),
     _c("width", F64, "m", "track.width"),
     _c("length", F64, "m", "track.length"),
     _c("height", F64, "m", "track.height"),
@@ -119,12 +124,12 @@ TRACKS = SceneTable("tracks", "one row per track", (
     _c("last_timestamp_us", I64, "us", "last frame with a box of the track"),
     _c("boxes", I64, "", "boxes of the track"),
 ))
-BOXES = SceneTable("boxes", "one row per lidar_box, sorted by (timestamp_us, track_token)", (
+BOXES = SceneTable("boxes", "one row per lidar_box, sorted by time (within a frame: the DB's order)", (
     _c("token", TOKEN, "", "lidar_box.token"),
-    _c("frame_token", TOKEN, "", "lidar_box.lidar_pc_token"),
+    _c("frame_token", TOKEN, "", "lidar_box.lidar_pc_token", dictionary=True),
     _c("timestamp_us", I64, "us", "time of the frame"),
-    _c("track_token", TOKEN, "", "lidar_box.track_token"),
-    _c("category", pa.string(), "", "the track's category name"),
+    _c("track_token", TOKEN, "", "lidar_box.track_token", dictionary=True),
+    _c("category", pa.string(), "", "the track's category name", dictionary=True),
     _c("x", F64, "m", "box centre, UTM easting"),
     _c("y", F64, "m", "box centre, UTM northing"),
     _c("z", F64, "m", "box centre, altitude"),
@@ -136,19 +141,19 @@ BOXES = SceneTable("boxes", "one row per lidar_box, sorted by (timestamp_us, tra
     _c("vy", F64, "m/s", "velocity, global frame (north)"),
     _c("confidence", F64, "", "detector confidence"),
 ))
-TRAFFIC_LIGHTS = SceneTable("traffic_lights", "one row per traffic_light_status, sorted by time", (
+TRAFFIC_LIGHTS = SceneTable("traffic_lights", "one row per traffic_light_status, sorted by time (then DB order)", (
     _c("token", TOKEN, "", "traffic_light_status.token"),
-    _c("frame_token", TOKEN, "", "traffic_light_status.lidar_pc_token"),
+    _c("frame_token", TOKEN, "", "traffic_light_status.lidar_pc_token", dictionary=True),
     _c("timestamp_us", I64, "us", "time of the frame"),
-    _c("lane_connector_id", I64, "", "lane_connectors.fid of the map"),
-    _c("status", pa.string(), "", "green, yellow, red or unknown"),
+    _c("lane_connector_id", I64, "", "lane_connectors.fid of the map", dictionary=True),
+    _c("status", pa.string(), "", "green, yellow, red or unknown", dictionary=True),
 ))
-TAGS = SceneTable("tags", "one row per scenario_tag, sorted by time", (
+TAGS = SceneTable("tags", "one row per scenario_tag, sorted by time (then DB order)", (
     _c("token", TOKEN, "", "scenario_tag.token"),
-    _c("frame_token", TOKEN, "", "scenario_tag.lidar_pc_token"),
+    _c("frame_token", TOKEN, "", "scenario_tag.lidar_pc_token", dictionary=True),
     _c("timestamp_us", I64, "us", "time of the frame"),
-    _c("type", pa.string(), "", "one of the devkit's scenario types"),
-    _c("agent_track_token", TOKEN, "", "scenario_tag.agent_track_token (may be NULL or dangle)"),
+    _c("type", pa.string(), "", "one of the devkit's scenario types", dictionary=True),
+    _c("agent_track_token", TOKEN, "", "scenario_tag.agent_track_token (may be NULL or dangle)", dictionary=True),
 ))
 LOG_TABLES: tuple[SceneTable, ...] = (LOGS, SCENES, FRAMES, EGO_POSES, TRACKS, BOXES, TRAFFIC_LIGHTS, TAGS)
 

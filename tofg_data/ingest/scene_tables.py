@@ -52,8 +52,10 @@ def log_scene_tables(db: LogDB, fingerprint: str) -> dict[str, pa.Table]:
                    pl.col("y").alias("goal_y"), pl.col("yaw").alias("goal_yaw")),
         on="goal_ego_pose_token", how="left",
     ).with_columns(pl.col("frames").fill_null(0)).sort("name")
+    # stable sort on time alone: within a frame, boxes keep the DB's order (cheaper than a
+    # string sort on tokens, and deterministic all the same)
     box_table = boxes.rename({"lidar_pc_token": "frame_token"}).join(time_of, on="frame_token", how="left") \
-        .sort(["timestamp_us", "track_token"])
+        .sort("timestamp_us", maintain_order=True)
     track_stats = box_table.group_by("track_token").agg(
         pl.col("timestamp_us").min().alias("first_timestamp_us"),
         pl.col("timestamp_us").max().alias("last_timestamp_us"),
@@ -72,7 +74,7 @@ def log_scene_tables(db: LogDB, fingerprint: str) -> dict[str, pa.Table]:
 
     def timed(df: pl.DataFrame) -> pl.DataFrame:
         return df.rename({"lidar_pc_token": "frame_token"}).join(time_of, on="frame_token", how="left") \
-            .sort(["timestamp_us", "token"])
+            .sort("timestamp_us", maintain_order=True)
 
     return {
         "logs": _arrow(log_row, S.LOGS),
