@@ -145,6 +145,15 @@ def test_a_bad_log_among_good_ones_is_reported_and_the_rest_go_on(exact_world, t
     assert not list(out.rglob(f"log={bad.stem}")) and not (out / "_logs" / f"{bad.stem}.json").exists()
 
 
+def test_fail_fast_stops_at_the_first_bad_log(exact_world, tmp_path):
+    logs = _copies(exact_world, tmp_path / "logs", 3)
+    first = logs[0].with_name("2021.01.01.00.00.00_veh-01_00000_00040.db")  # sorts first
+    first.write_bytes(b"truncated" * 10)
+    summary = ingest([tmp_path / "logs"], exact_world.maps, tmp_path / "scenes", IngestConfig(keep_going=False))
+    assert [o.status for o in summary.outcomes] == [FAILED] and summary.failed
+    assert summary.outcomes[0].reason.startswith("not an SQLite database")
+
+
 def _copies(exact_world, folder: Path, n: int) -> list[Path]:
     """``n`` logs renamed from the exact world's (file name and log.logfile agree)."""
     folder.mkdir()

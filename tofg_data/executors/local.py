@@ -20,9 +20,12 @@ class LocalExecutor:
             yield from map(fn, jobs)
             return
         # one task per job; workers are recycled so memory stays bounded by one unit of work
-        with ProcessPoolExecutor(max_workers=self.workers, max_tasks_per_child=1) as pool:
+        pool = ProcessPoolExecutor(max_workers=self.workers, max_tasks_per_child=1)
+        try:
             pending = {pool.submit(fn, job) for job in jobs}
             while pending:
                 done, pending = wait(pending, return_when=FIRST_COMPLETED)
                 for future in done:
                     yield future.result()
+        finally:  # a caller that stops early (fail fast) cancels what has not started
+            pool.shutdown(wait=True, cancel_futures=True)

@@ -97,6 +97,7 @@ def ingest_log(job: LogJob) -> LogOutcome:
         return LogOutcome(log, str(job.db_path), FAILED, seconds=time.perf_counter() - t0, peak_rss_mb=_peak_rss_mb(),
                           reason=exc.reason, table=exc.table, column=exc.column,
                           row=None if exc.row is None else str(exc.row))
-    except (OSError, sqlite3.Error) as exc:
+    except Exception as exc:  # noqa: BLE001 - any other failure of one log is reported, not fatal
+        kind = "" if isinstance(exc, (OSError, sqlite3.Error)) else "unexpected "
         return LogOutcome(log, str(job.db_path), FAILED, seconds=time.perf_counter() - t0,
-                          peak_rss_mb=_peak_rss_mb(), reason=f"{type(exc).__name__}: {exc}")
+                          peak_rss_mb=_peak_rss_mb(), reason=f"{kind}{type(exc).__name__}: {exc}")
