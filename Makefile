@@ -20,6 +20,8 @@ demo: $(STAMP)
 		--location us-nv-las-vegas-strip --location sg-one-north --report --plot
 	$(VENV)/bin/tofg-data ingest $(DEMO)/nuplan/nuplan-v1.1/splits/mini --maps $(DEMO)/nuplan/maps \
 		--out $(DEMO)/scenes --workers 2
+	$(VENV)/bin/tofg-data mine $(DEMO)/scenes --kind lane-change --out $(DEMO)/lane_changes.parquet
+	$(VENV)/bin/tofg-data mine $(DEMO)/scenes --kind random --out $(DEMO)/random.parquet
 
 test: $(STAMP)
 	$(PY) -m pytest -q
@@ -29,6 +31,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_log_db.py
 	$(PY) benchmarks/bench_maps.py
 	$(PY) benchmarks/bench_ingest.py
+	$(PY) benchmarks/bench_mining.py
 
 clean:
 	rm -rf $(VENV) $(DEMO) .pytest_cache

@@ -182,6 +182,52 @@ def ingest(
 
 
 @app.command()
+def mine(
+    scenes: Path = typer.Argument(..., help="Scenes folder written by tofg-data ingest."),
+    kind: str = typer.Option("lane-change", "--kind", help="lane-change (mined from geometry), random, or tag:<type>."),
+    out: Path = typer.Option(Path("scenarios.parquet"), "--out", help="Scenario table to write (Parquet)."),
+    actors: str = typer.Option("ego", "--actors", help="lane-change: ego, or all (every tracked vehicle)."),
+    anchor_offset_s: float = typer.Option(-1.0, "--anchor-offset-s",
+                                          help="lane-change: anchor time relative to the crossing."),
+    spacing_s: float = typer.Option(1.0, "--spacing-s", help="random: minimum spacing of anchors in a log."),
+    count: int | None = typer.Option(None, "--count", help="random: how many anchors in all (default: every one)."),
+    seed: int = typer.Option(0, "--seed", help="random: seed."),
+) -> None:
+    """Find scenario anchors with the 1.5 s history and 6 s future of TOFG_SPEC.md inside their log.
+
+    Lane changes are mined from geometry (map matching with hysteresis; moves between
+    neighbouring lanes), not read from tags: real nuPlan tags only 22 frames of mini as
+    changing_lane. Prints counts per location and kind and, where changing_lane tags exist, how
+    mined changes and tags agree.
+    """
+    from tofg_data.mining.mine import MineConfig
+    from tofg_data.mining.mine import mine as run_mine
+
+    try:
+        config = MineConfig(kind=kind, actors=actors, anchor_offset_s=anchor_offset_s, spacing_s=spacing_s,
+                            count=count, seed=seed)
+        result = run_mine(scenes, config)
+    except (ValueError, FileNotFoundError) as exc:
+        console.print(f"[red]error:[/red] {exc}")
+        raise typer.Exit(2) from None
+    tmp = out.with_name(f".{out.name}.tmp")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    result.scenarios.write_parquet(tmp, compression="zstd")
+    tmp.replace(out)
+    table = Table(title=f"{result.scenarios.height} scenarios -> {out}")
+    for col in ("location", "kind", "scenarios"):
+        table.add_column(col, justify="right" if col == "scenarios" else "left")
+    for row in result.scenarios.group_by(["location", "kind"]).len().sort(["location", "kind"]).iter_rows():
+        table.add_row(*map(str, row))
+    console.print(table)
+    console.print(f"dropped {result.dropped} anchors without full history and future")
+    if result.tag_agreement:
+        a = result.tag_agreement
+        console.print(f"agreement with changing_lane tags: {a['mined_with_tag']:.1%} of mined ego changes hold a tag, "
+                      f"{a['tag_runs_mined']:.1%} of tagged runs are mined")
+
+
+@app.command()
 def stats(
     dbs: list[Path] = typer.Argument(..., help="Log DB files (.db) or folders of them."),
     maps: Path | None = typer.Option(None, "--maps", help="Maps root, to count intersections traversed."),

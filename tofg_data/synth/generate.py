@@ -16,14 +16,13 @@ The same config gives the same bytes: every random draw comes from seeds derived
 from __future__ import annotations
 
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
-from contextlib import nullcontext
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta, timezone
 from pathlib import Path
 
 import numpy as np
 
+from tofg_data.executors import make_executor
 from tofg_data.nuplan.locations import LOCATIONS, Location, location
 from tofg_data.nuplan.map_writer import write_maps_root
 from tofg_data.synth.city import City, CityConfig, build_city
@@ -113,9 +112,8 @@ def generate(out: Path, config: SynthConfig, workers: int = 1,
     logs_dir.mkdir(parents=True, exist_ok=True)
     jobs = [(config, spec, logs_dir) for spec in log_specs(config)]
     stats: list[LogStats] = []
-    with ProcessPoolExecutor(max_workers=workers) if workers > 1 else nullcontext() as pool:
-        for s in (pool.map(_make_log, jobs) if pool else map(_make_log, jobs)):
-            stats.append(s)
-            if on_log_done:
-                on_log_done(s)
-    return stats
+    for s in make_executor("local", workers).map_unordered(_make_log, jobs):
+        stats.append(s)
+        if on_log_done:
+            on_log_done(s)
+    return sorted(stats, key=lambda s: [j[1].log_name for j in jobs].index(s.log_name))

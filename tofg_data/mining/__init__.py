@@ -1,0 +1,1 @@
+"""`tofg-data mine`: scenario anchors (geometric lane changes, random frames, tags) from scenes."""
