@@ -22,6 +22,8 @@ demo: $(STAMP)
 		--out $(DEMO)/scenes --workers 2
 	$(VENV)/bin/tofg-data mine $(DEMO)/scenes --kind lane-change --out $(DEMO)/lane_changes.parquet
 	$(VENV)/bin/tofg-data mine $(DEMO)/scenes --kind random --out $(DEMO)/random.parquet
+	$(VENV)/bin/tofg-data split $(DEMO)/lane_changes.parquet --ratios 0.7,0.15,0.15 --seed 0
+	$(VENV)/bin/tofg-data split $(DEMO)/random.parquet --ratios 0.7,0.15,0.15 --seed 0
 
 test: $(STAMP)
 	$(PY) -m pytest -q

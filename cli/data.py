@@ -8,6 +8,7 @@ from pathlib import Path
 import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.markup import escape
 from rich.table import Table
 
 from tofg_data.nuplan.errors import NuPlanFormatError
@@ -22,6 +23,11 @@ console = Console()
 if not console.is_terminal:  # logs and CI: wide enough that report tables stay readable
     console = Console(width=200)
 LOCATION_NAMES = ", ".join(loc.map_name for loc in LOCATIONS)
+
+
+def _error(message: object) -> None:
+    """An error line; the message is printed as text (paths and reasons may hold brackets)."""
+    console.print(f"[red]error:[/red] {escape(str(message))}")
 
 
 def _print_reports(db_paths: list[Path], maps_root: Path | None) -> None:
@@ -77,7 +83,7 @@ def synth(
         config = SynthConfig(logs=logs, duration_s=duration_s, seed=seed, locations=tuple(location),
                              density=density, noise=noise)
     except ValueError as exc:
-        console.print(f"[red]error:[/red] {exc}")
+        _error(exc)
         raise typer.Exit(2) from None
     t0 = time.perf_counter()
     with Progress(TextColumn("[bold]synth"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
@@ -120,7 +126,7 @@ def plot_cmd(
     try:
         png = plot_log_frame(db, maps, out, at_s=at_s, radius_m=radius_m)
     except NuPlanFormatError as exc:
-        console.print(f"[red]error:[/red] {exc}")
+        _error(exc)
         raise typer.Exit(1) from None
     console.print(f"picture: {png}")
 
@@ -151,10 +157,10 @@ def ingest(
     try:
         n_logs = len(find_logs(inputs))
     except (FileNotFoundError, ValueError) as exc:
-        console.print(f"[red]error:[/red] {exc}")
+        _error(exc)
         raise typer.Exit(2) from None
     if executor not in ("local", "ray"):
-        console.print(f"[red]error:[/red] --executor must be local or ray, got {executor!r}")
+        _error(f"--executor must be local or ray, got {executor!r}")
         raise typer.Exit(2)
     config = IngestConfig(workers=workers, executor=executor, address=address, force=force, keep_going=keep_going)
     with Progress(TextColumn("[bold]ingest"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
@@ -165,7 +171,8 @@ def ingest(
             progress.update(task, advance=1, description=f"{o.log} {o.status}")
             if o.status == FAILED:
                 where = ", ".join(f"{k} {v}" for k, v in (("table", o.table), ("column", o.column), ("row", o.row)) if v)
-                progress.console.print(f"[red]failed[/red] {o.db_path}{': ' + where if where else ''}: {o.reason}")
+                progress.console.print(f"[red]failed[/red] {escape(o.db_path)}{escape(': ' + where) if where else ''}: "
+                                       f"{escape(str(o.reason))}")
 
         summary = run_ingest(inputs, maps, out, config, on_log_done=done)
     table = Table(title=f"ingest into {out}")
@@ -176,7 +183,7 @@ def ingest(
                   *(f"{v:,}" for v in summary.rows().values()), f"{summary.seconds:.1f}", f"{peak:.0f}")
     console.print(table)
     for name, reason in summary.map_failures:
-        console.print(f"[red]map failed[/red] {name}: {reason}")
+        console.print(f"[red]map failed[/red] {name}: {escape(reason)}")
     if summary.failed:
         raise typer.Exit(1)
 
@@ -208,7 +215,7 @@ def mine(
                             count=count, seed=seed)
         result = run_mine(scenes, config)
     except (ValueError, FileNotFoundError) as exc:
-        console.print(f"[red]error:[/red] {exc}")
+        _error(exc)
         raise typer.Exit(2) from None
     tmp = out.with_name(f".{out.name}.tmp")
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -228,6 +235,46 @@ def mine(
 
 
 @app.command()
+def split(
+    scenarios: Path = typer.Argument(..., help="Scenario table from tofg-data mine (Parquet)."),
+    ratios: str = typer.Option("0.7,0.15,0.15", "--ratios", help="train,val,test shares, summing to 1."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the hash-based assignment."),
+    group_by: str = typer.Option("log", "--group-by",
+                                 help="log (leak-free, default) or scenario (the paper's random split)."),
+    previous: Path | None = typer.Option(None, "--previous",
+                                         help="An earlier split file: its groups keep their split (stability)."),
+    out: Path | None = typer.Option(None, "--out", help="Where to write (default: over SCENARIOS)."),
+) -> None:
+    """Add a train/val/test column: whole logs per split by default, stratified by location and
+    kind, deterministic for a seed; with --previous, groups already assigned never move."""
+    from tofg_data.split import SPLITS, SplitConfig, split_file
+
+    try:
+        shares = tuple(float(r) for r in ratios.split(","))
+        config = SplitConfig(ratios=shares, seed=seed, group_by=group_by)
+        report = split_file(scenarios, out or scenarios, config, previous)
+    except (ValueError, FileNotFoundError) as exc:
+        _error(exc)
+        raise typer.Exit(2) from None
+    unit = "logs" if group_by == "log" else "scenarios"
+    table = Table(title=f"{report.scenarios} scenarios in {report.groups} {unit} -> {out or scenarios}")
+    for col in ("split", "target", unit, "scenarios", f"share of {unit}", "share of scenarios"):
+        table.add_column(col, justify="left" if col == "split" else "right")
+    for sh in report.splits:
+        table.add_row(sh.split, f"{sh.target:.2f}", str(sh.groups), str(sh.scenarios), f"{sh.group_ratio:.3f}",
+                      f"{sh.scenario_ratio:.3f}")
+    console.print(table)
+    strata = Table(title="per stratum")
+    for col in ("location", "kind", *(f"{s} {unit}" for s in SPLITS), "deviation"):
+        strata.add_column(col, justify="left" if col in ("location", "kind") else "right")
+    for st in report.strata:
+        strata.add_row(st.location, st.kind, *map(str, st.groups), f"{st.deviation:.2f}")
+    console.print(strata)
+    if group_by == "scenario":
+        console.print(f"{report.test_overlapping_train} test scenarios overlap in time a train scenario of the same log")
+
+
+@app.command()
 def stats(
     dbs: list[Path] = typer.Argument(..., help="Log DB files (.db) or folders of them."),
     maps: Path | None = typer.Option(None, "--maps", help="Maps root, to count intersections traversed."),
@@ -243,7 +290,7 @@ def stats(
     try:
         _print_reports(paths, maps)
     except NuPlanFormatError as exc:
-        console.print(f"[red]error:[/red] {exc}")
+        _error(exc)
         raise typer.Exit(1) from None
 
 

@@ -99,6 +99,13 @@ def test_maps_written_once_per_used_location(ingested, exact_world):
     assert not (out / "maps" / "location=us-ma-boston").exists()
 
 
+def test_a_second_map_of_a_location_is_refused(exact_world, noisy_world, tmp_path):
+    out = tmp_path / "scenes"
+    ingest([exact_world.root], exact_world.maps, out)  # Vegas of seed 3
+    summary = ingest([noisy_world.root], noisy_world.maps, out)  # Vegas of seed 4: another city
+    assert summary.failed and "another map of us-nv-las-vegas-strip" in summary.map_failures[0][1]
+
+
 def test_schema_page_documents_every_column():
     page = (Path(S.__file__).parent / "SCHEMA.md").read_text()
     for table in S.LOG_TABLES + S.MAP_TABLES:

@@ -69,16 +69,23 @@ def find_logs(inputs: Sequence[Path]) -> list[Path]:
     return [found[k] for k in sorted(found)]
 
 
-def _ingest_map(maps_root: Path, out: Path, map_name: str) -> None:
-    """Write one map's scene tables unless already written from the same gpkg content."""
+def _ingest_map(maps_root: Path, out: Path, map_name: str, force: bool) -> None:
+    """Write one map's scene tables unless already written from the same gpkg content.
+
+    A scenes folder holds one map per location: the logs in it were matched to that map, so a
+    different gpkg for the same location is refused unless ``force``.
+    """
     gpkg = map_gpkg_path(maps_root, map_name)
     folder = out / layout.MAPS / f"location={map_name}"
     marker = layout.read_marker(out, f"map.{map_name}")
     fp = fingerprint(gpkg)
-    if marker and marker.get("format_version") == S.INGEST_FORMAT_VERSION and \
-            marker.get("fingerprint", {}).get("sha256") == fp.sha256 and all(
+    same = marker and marker.get("fingerprint", {}).get("sha256") == fp.sha256
+    if same and marker.get("format_version") == S.INGEST_FORMAT_VERSION and all(
             (folder / f"{t.name}.parquet").is_file() for t in S.MAP_TABLES):
         return
+    if marker and not same and not force:
+        raise NuPlanFormatError(gpkg, f"{out} already holds another map of {map_name} (a different gpkg); "
+                                      "ingest logs of this maps root into another --out, or pass --force")
     tables = map_scene_tables(read_map(maps_root, map_name))
     for t in S.MAP_TABLES:
         tmp = folder / f".{t.name}.parquet.tmp"
@@ -111,7 +118,7 @@ def ingest(inputs: Sequence[Path], maps_root: Path, out: Path, config: IngestCon
     map_failures = []
     for name in sorted({o.location for o in outcomes if o.status in (OK, SKIPPED) and o.location}):
         try:
-            _ingest_map(maps_root, out, name)
+            _ingest_map(maps_root, out, name, config.force)
         except NuPlanFormatError as exc:
             map_failures.append((name, str(exc)))
     layout.clean_stale_staging(out)
