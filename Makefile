@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 
 demo: $(STAMP)
 	rm -rf $(DEMO)
-	$(VENV)/bin/tofg-data synth $(DEMO)/nuplan --logs 4 --duration-s 120 --seed 0 --workers 2 \
+	$(VENV)/bin/tofg-data synth $(DEMO)/nuplan --logs 10 --duration-s 60 --seed 0 --workers 2 \
 		--location us-nv-las-vegas-strip --location sg-one-north --report --plot
 	$(VENV)/bin/tofg-data ingest $(DEMO)/nuplan/nuplan-v1.1/splits/mini --maps $(DEMO)/nuplan/maps \
 		--out $(DEMO)/scenes --workers 2
