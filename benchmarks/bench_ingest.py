@@ -44,15 +44,16 @@ def main() -> None:
         generate(root, SynthConfig(logs=args.logs, duration_s=args.duration_s, density="busy", seed=1), workers=2)
         dbs = sorted((root / LOGS_DIR).glob("*.db"))
         t_scan = t_ingest = float("inf")
-        for _ in range(ROUNDS):  # alternate, keep the best of each: the machine is noisy
+        for i in range(ROUNDS):  # alternate, keep the best of each: the machine is noisy
             t = time.perf_counter()
             rows = sum(raw_scan(db) for db in dbs)
             t_scan = min(t_scan, time.perf_counter() - t)
-            summary = ingest(dbs, root / MAPS_DIR, Path(tmp) / "scenes", IngestConfig(workers=1, force=True))
+            # a fresh folder each round: a first ingest, content hashing included
+            summary = ingest(dbs, root / MAPS_DIR, Path(tmp) / f"scenes{i}", IngestConfig(workers=1))
             t_ingest = min(t_ingest, sum(o.seconds for o in summary.outcomes))
         hours = args.logs * args.duration_s / 3600
         source_mb = sum(db.stat().st_size for db in dbs) / 1e6
-        out_mb = sum(p.stat().st_size for p in (Path(tmp) / "scenes").rglob("*.parquet")) / 1e6
+        out_mb = sum(p.stat().st_size for p in (Path(tmp) / "scenes0").rglob("*.parquet")) / 1e6
     peak = max(o.peak_rss_mb for o in summary.outcomes)
     print(f"{args.logs} busy logs of {args.duration_s} s: {rows:,} source rows, {source_mb:.0f} MB of DB -> "
           f"{out_mb:.0f} MB of Parquet")

@@ -230,7 +230,9 @@ def test_generated_logs_validate(tmp_path, n_lidar_pc, n_scenes, seed):
         pcs = db.lidar_pcs()
         assert pcs.height == n_lidar_pc
         assert pcs["timestamp_us"].diff().drop_nulls().min() > 0
-        assert db.scenes().height == -(-n_lidar_pc // -(-n_lidar_pc // n_scenes))
+        # every scene row is returned; frames fill ceil(n / per_scene) of them (the rest are empty)
+        assert db.scenes().height == n_scenes
+        assert pcs["scene_token"].n_unique() == -(-n_lidar_pc // -(-n_lidar_pc // n_scenes))
 
 
 def test_make_minimal_log_names_and_overrides(tmp_path):
