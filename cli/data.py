@@ -207,7 +207,7 @@ def mine(
     changing_lane. Prints counts per location and kind and, where changing_lane tags exist, how
     mined changes and tags agree.
     """
-    from tofg_data.mining.mine import MineConfig
+    from tofg_data.mining.mine import MineConfig, write_scenarios
     from tofg_data.mining.mine import mine as run_mine
 
     try:
@@ -217,10 +217,7 @@ def mine(
     except (ValueError, FileNotFoundError) as exc:
         _error(exc)
         raise typer.Exit(2) from None
-    tmp = out.with_name(f".{out.name}.tmp")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    result.scenarios.write_parquet(tmp, compression="zstd")
-    tmp.replace(out)
+    write_scenarios(result.scenarios, out)
     table = Table(title=f"{result.scenarios.height} scenarios -> {out}")
     for col in ("location", "kind", "scenarios"):
         table.add_column(col, justify="right" if col == "scenarios" else "left")

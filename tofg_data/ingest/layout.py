@@ -25,6 +25,7 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from tofg_data.atomic_files import fsync_path, write_text_atomic
 from tofg_data.ingest import scene_schema as S
 
 PART = "part-0.parquet"
@@ -49,14 +50,6 @@ def read_marker(root: Path, log: str) -> dict | None:
         return None
 
 
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 def write_parquet(table: pa.Table, path: Path, schema: S.SceneTable, fingerprint: str) -> None:
     """One Parquet file, zstd, statistics, row groups for scanning, our metadata stamped."""
     meta = {S.METADATA_VERSION_KEY: str(S.INGEST_FORMAT_VERSION).encode(),
@@ -73,15 +66,7 @@ def write_parquet(table: pa.Table, path: Path, schema: S.SceneTable, fingerprint
 
 
 def write_atomic_json(path: Path, data: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "w", encoding="utf-8") as f:
-        json.dump(data, f, indent=1, sort_keys=True)
-        f.write("\n")
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    _fsync_dir(path.parent)
+    write_text_atomic(path, json.dumps(data, indent=1, sort_keys=True) + "\n")
 
 
 def staging_dir(root: Path, log: str) -> Path:
@@ -97,7 +82,7 @@ def publish_log(root: Path, staged: Path, location: str, log: str, marker: dict)
         target = partition(root, table_dir.name, location, log)
         target.parent.mkdir(parents=True, exist_ok=True)
         os.replace(table_dir, target)
-        _fsync_dir(target.parent)
+        fsync_path(target.parent)
     shutil.rmtree(staged)
     write_atomic_json(old, marker)
 

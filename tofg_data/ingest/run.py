@@ -8,6 +8,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from tofg_data.atomic_files import atomic_output
 from tofg_data.executors import make_executor
 from tofg_data.ingest import layout
 from tofg_data.ingest import scene_schema as S
@@ -88,9 +89,8 @@ def _ingest_map(maps_root: Path, out: Path, map_name: str, force: bool) -> None:
                                       "ingest logs of this maps root into another --out, or pass --force")
     tables = map_scene_tables(read_map(maps_root, map_name))
     for t in S.MAP_TABLES:
-        tmp = folder / f".{t.name}.parquet.tmp"
-        layout.write_parquet(tables[t.name], tmp, t, fp.text)
-        tmp.replace(folder / f"{t.name}.parquet")
+        with atomic_output(folder / f"{t.name}.parquet") as tmp:
+            layout.write_parquet(tables[t.name], tmp, t, fp.text)
     layout.write_atomic_json(layout.marker_path(out, f"map.{map_name}"), {
         "map": map_name, "format_version": S.INGEST_FORMAT_VERSION,
         "fingerprint": {"sha256": fp.sha256, "size": fp.size},

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import polars as pl
 
+from tofg_data.atomic_files import atomic_output
 from tofg_data.mining.lane_changes import LaneChangeConfig, detect_lane_changes
 from tofg_data.mining.scene_map import SceneMap
 from tofg_data.nuplan.vehicle import EGO_REAR_AXLE_TO_CENTER_M
@@ -55,6 +56,12 @@ class MineResult:
     scenarios: pl.DataFrame
     dropped: int  # anchors without full history and future
     tag_agreement: dict[str, float] | None  # mined ego lane changes vs changing_lane tags
+
+
+def write_scenarios(scenarios: pl.DataFrame, path: Path) -> None:
+    """The scenario table as zstd Parquet, atomically."""
+    with atomic_output(Path(path)) as tmp:
+        scenarios.write_parquet(tmp, compression="zstd")
 
 
 def complete_logs(scenes: Path) -> list[tuple[str, str]]:

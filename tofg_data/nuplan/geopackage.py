@@ -15,7 +15,6 @@ Only WGS84 lon/lat (srs 4326) feature tables are written, as in nuPlan maps.
 
 from __future__ import annotations
 
-import os
 import re
 import sqlite3
 from collections.abc import Callable, Sequence
@@ -29,6 +28,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import shapely
 
+from tofg_data.atomic_files import atomic_output
 from tofg_data.nuplan.errors import NuPlanFormatError
 from tofg_data.nuplan.map_layers import GEOMETRY_COLUMN, WGS84_SRS_ID, LayerColumn
 
@@ -339,29 +339,12 @@ def write_geopackage(path: Path, tables: Sequence[GpkgTable]) -> None:
 
     Same tables in the same order give byte-identical files with the same SQLite build.
     """
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.unlink(missing_ok=True)
-    try:
+    with atomic_output(Path(path)) as tmp:
         con = sqlite3.connect(tmp, isolation_level=None)
         try:
             _write_all(con, tables)
         finally:
             con.close()
-        fd = os.open(tmp, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    dir_fd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(dir_fd)
-    finally:
-        os.close(dir_fd)
 
 
 def _write_all(con: sqlite3.Connection, tables: Sequence[GpkgTable]) -> None:

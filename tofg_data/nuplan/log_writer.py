@@ -12,7 +12,6 @@ rollback-journal file (journal_mode=OFF belongs to the connection, not to the fi
 
 from __future__ import annotations
 
-import os
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -21,6 +20,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
+from tofg_data.atomic_files import atomic_output
 from tofg_data.nuplan import schema
 
 
@@ -42,41 +42,25 @@ def write_log_db(path: Path, tables: Mapping[str, pa.Table]) -> None:
     if not path.parent.is_dir():
         raise FileNotFoundError(f"{path}: parent directory does not exist")
 
-    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
-    tmp.unlink(missing_ok=True)
-    try:
-        with adbc_sqlite.connect(tmp.resolve().as_uri(), autocommit=True) as conn, conn.cursor() as cur:
-            # safe only because the file is renamed into place after commit + fsync
-            cur.execute("PRAGMA journal_mode=OFF")
-            cur.execute("PRAGMA synchronous=OFF")
-            # the random-token primary-key index is the bulk load's bottleneck; a large page
-            # cache (allocated only as pages are touched) keeps it in memory
-            cur.execute("PRAGMA cache_size=-524288")
-            cur.execute("BEGIN")
-            for table in schema.TABLES:
-                cur.execute(table.ddl())
-            for table in schema.TABLES:
-                data = prepared.get(table.name)
-                if data is not None and data.num_rows:
-                    try:
-                        cur.adbc_ingest(table.name, data, mode="append")
-                    except Exception as exc:  # e.g. a duplicate primary key
-                        raise ValueError(f"table {table.name}: SQLite refused the rows: {exc}") from exc
-            cur.execute("COMMIT")
-        _fsync(tmp)
-        os.replace(tmp, path)
-        _fsync(path.parent)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-
-
-def _fsync(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
+    with atomic_output(path) as tmp, adbc_sqlite.connect(tmp.resolve().as_uri(), autocommit=True) as conn, \
+            conn.cursor() as cur:
+        # safe only because the file is renamed into place after commit + fsync
+        cur.execute("PRAGMA journal_mode=OFF")
+        cur.execute("PRAGMA synchronous=OFF")
+        # the random-token primary-key index is the bulk load's bottleneck; a large page
+        # cache (allocated only as pages are touched) keeps it in memory
+        cur.execute("PRAGMA cache_size=-524288")
+        cur.execute("BEGIN")
+        for table in schema.TABLES:
+            cur.execute(table.ddl())
+        for table in schema.TABLES:
+            data = prepared.get(table.name)
+            if data is not None and data.num_rows:
+                try:
+                    cur.adbc_ingest(table.name, data, mode="append")
+                except Exception as exc:  # e.g. a duplicate primary key
+                    raise ValueError(f"table {table.name}: SQLite refused the rows: {exc}") from exc
+        cur.execute("COMMIT")
 
 
 def _prepare(table: schema.Table, data: pa.Table) -> pa.Table:

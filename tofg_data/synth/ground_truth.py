@@ -9,13 +9,13 @@ meanings are documented in data_cards/synth.md.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from tofg_data.atomic_files import atomic_output
 from tofg_data.synth.recorder import PED_BASE, Recording
 from tofg_data.synth.tokens import hex_tokens
 
@@ -31,9 +31,8 @@ def sidecar_paths(db_path: Path) -> tuple[Path, Path]:
 
 
 def _write_parquet(table: pa.Table, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    pq.write_table(table, tmp, compression="zstd")
-    os.replace(tmp, path)
+    with atomic_output(path) as tmp:
+        pq.write_table(table, tmp, compression="zstd")
 
 
 def _hex_or_null(raw: np.ndarray, valid: np.ndarray) -> pa.Array:
