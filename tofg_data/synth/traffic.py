@@ -28,6 +28,7 @@ KEY_STRIDE = 100_000.0  # object index * stride + arc length: one sortable key p
 MERGE_LOOKAHEAD_M = 40.0
 LEADER_HORIZON_M = 200.0
 LANE_CHANGE_COOLDOWN_S = 6.0
+YELLOW_DECEL_MPS2 = 4.0  # a vehicle stops for yellow if it can at this deceleration
 YIELD_DISTANCE_M = 35.0  # a turn across traffic waits for oncoming vehicles this close to the box
 EGO_VOLUNTARY_LANE_CHANGE_S = 30.0  # mean time between unprompted ego lane changes
 STOP_SIGN, SIGNAL = CONTROL_CODES["stop"], CONTROL_CODES["signal"]
@@ -306,7 +307,7 @@ class TrafficSim:
         before_line = (front < stop_s + 0.5) & ~net.is_connector[self.obj]
         to_line = stop_s - front
         nxt_status = np.where(nxt >= 0, status[np.maximum(nxt, 0)], 3)
-        can_stop = to_line > self.v**2 / (2 * 4.0) + 0.5 * self.v
+        can_stop = to_line > self.v**2 / (2 * YELLOW_DECEL_MPS2) + 0.5 * self.v  # else it goes through
         must_stop = (nxt_status == RED) | ((nxt_status == YELLOW) & can_stop)
         control = net.control[self.obj]
         must_stop |= (control == STOP_SIGN) & (self.sign_state != 2)
@@ -314,15 +315,16 @@ class TrafficSim:
         entry = np.where(nxt >= 0, self._conn_entry[np.maximum(nxt, 0)], -1)
         room_d, room_l = self._leaders(entry, np.full(n, -1e-3), None)
         room = room_d - np.where(room_l >= 0, self.length[np.maximum(room_l, 0)] / 2, 0.0)
-        jammed = (room < self.length + 3.0) & (np.where(room_l >= 0, self.v[np.maximum(room_l, 0)], 9.0) < 2.0)
+        queue_slow = (room_l >= 0) & (self.v[np.maximum(room_l, 0)] < 2.0)
+        jammed = (room < self.length + 3.0) & queue_slow
         must_stop |= jammed & (control != 0)
         must_stop |= self._must_yield(nxt, status, before_line & (to_line < YIELD_DISTANCE_M))
-        stop_now = before_line & must_stop & np.isfinite(stop_s)
-        gap = np.where(stop_now & (to_line < gap), to_line, gap)
-        v_lead = np.where(stop_now & (to_line <= gap), 0.0, v_lead)
+        # the stop line acts as a stopped leader where it is nearer than the real one
+        at_line = before_line & must_stop & np.isfinite(stop_s) & (to_line < gap)
+        gap = np.where(at_line, to_line, gap)
+        v_lead = np.where(at_line, 0.0, v_lead)
 
-        v0 = self._v0
-        a = self._idm(idx, self.v, v0, gap, self.v - v_lead)
+        a = self._idm(idx, self.v, self._v0, gap, self.v - v_lead)
         # slow down ahead of a tight connector
         ahead = np.maximum(nxt, 0)
         vc = np.where(nxt >= 0, net.curve_speed[ahead], np.inf)
