@@ -315,7 +315,7 @@ def test_adding_logs_never_moves_existing_ones(base, extra, ratios, seed) -> Non
     # among what could still move, the counts are the best possible
     r = np.asarray(ratios) / sum(ratios)
     groups = A.group_table(grown, "log")
-    for (loc, kind), part in groups.group_by(A.STRATUM):
+    for _, part in groups.group_by(A.STRATUM):
         logs = part["log"].to_list()
         kept = np.array([sum(before.get(x) == s for x in logs) for s in SPLITS])
         final = np.array([sum(after[x] == s for x in logs) for s in SPLITS])

@@ -63,7 +63,7 @@ def test_lidar_frames_20hz_strictly_increasing_one_chain(con):
     rows = _q(con, "SELECT token, prev_token, next_token, timestamp FROM lidar_pc ORDER BY timestamp")
     ts = np.array([r[3] for r in rows])
     assert (np.abs(np.diff(ts) - 50_000) <= 500).all()
-    for i, (tok, prev, nxt, _) in enumerate(rows):
+    for i, (_, prev, nxt, _) in enumerate(rows):
         assert prev == (rows[i - 1][0] if i else None)
         assert nxt == (rows[i + 1][0] if i + 1 < len(rows) else None)
     assert _q(con, "SELECT COUNT(*) FROM lidar_pc lp LEFT JOIN ego_pose ep ON ep.token = lp.ego_pose_token "

@@ -445,7 +445,7 @@ class TrafficSim:
         v0 = self._v0[k]
         best, best_gain = -1, 0.0
         safe = []  # safe targets that keep the vehicle on its route
-        for target, left in ((int(net.left[lane]), True), (int(net.right[lane]), False)):
+        for target in (int(net.left[lane]), int(net.right[lane])):
             if target < 0:
                 continue
             s2 = float(np.interp(self.s[k], self._cum[lane], self._cum[target]))
