@@ -163,18 +163,26 @@ def ingest(
         _error(f"--executor must be local or ray, got {executor!r}")
         raise typer.Exit(2)
     config = IngestConfig(workers=workers, executor=executor, address=address, force=force, keep_going=keep_going)
-    with Progress(TextColumn("[bold]ingest"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+    with Progress(TextColumn("{task.fields[what]}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   TextColumn("{task.description}"), console=console) as progress:
-        task = progress.add_task("", total=n_logs)
+        task = progress.add_task("", total=n_logs, what="[bold]ingest[/bold] logs")
+        per_log: dict[str, int] = {}
+
+        def step(log: str, done_steps: int, steps: int, stage: str) -> None:
+            if log not in per_log:
+                per_log[log] = progress.add_task(log, total=steps, what="  one log  ")
+            progress.update(per_log[log], completed=done_steps, description=f"{log}: {stage}")
 
         def done(o) -> None:
+            if o.log in per_log:
+                progress.remove_task(per_log.pop(o.log))
             progress.update(task, advance=1, description=f"{o.log} {o.status}")
             if o.status == FAILED:
                 where = ", ".join(f"{k} {v}" for k, v in (("table", o.table), ("column", o.column), ("row", o.row)) if v)
                 progress.console.print(f"[red]failed[/red] {escape(o.db_path)}{escape(': ' + where) if where else ''}: "
                                        f"{escape(str(o.reason))}")
 
-        summary = run_ingest(inputs, maps, out, config, on_log_done=done)
+        summary = run_ingest(inputs, maps, out, config, on_log_done=done, on_progress=step)
     table = Table(title=f"ingest into {out}")
     for col in ("logs ok", "skipped", "failed", *summary.rows().keys(), "seconds", "peak RSS MB/worker"):
         table.add_column(col, justify="right")

@@ -20,7 +20,7 @@ from typer.testing import CliRunner
 
 from cli.data import app
 from tofg_data.ingest import scene_schema as S
-from tofg_data.ingest.ingest_log import FAILED, OK, SKIPPED
+from tofg_data.ingest.ingest_log import FAILED, OK, SKIPPED, STEPS
 from tofg_data.ingest.run import IngestConfig, ingest
 from tofg_data.nuplan.log_db import LogDB
 from tofg_data.nuplan.map_reader import read_map
@@ -104,6 +104,17 @@ def test_a_second_map_of_a_location_is_refused(exact_world, noisy_world, tmp_pat
     ingest([exact_world.root], exact_world.maps, out)  # Vegas of seed 3
     summary = ingest([noisy_world.root], noisy_world.maps, out)  # Vegas of seed 4: another city
     assert summary.failed and "another map of us-nv-las-vegas-strip" in summary.map_failures[0][1]
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_progress_is_reported_step_by_step_for_every_log(exact_world, tmp_path, workers):
+    events = []
+    ingest([exact_world.root], exact_world.maps, tmp_path / "scenes", IngestConfig(workers=workers),
+           on_progress=lambda *e: events.append(e))
+    for p in exact_world.logs:
+        mine = [e for e in events if e[0] == p.stem]
+        assert [done for _, done, _, _ in mine] == list(range(1, STEPS + 1))
+        assert mine[0][3] == "read log" and mine[-1][3] == "published"
 
 
 def test_schema_page_documents_every_column():

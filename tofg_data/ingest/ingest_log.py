@@ -9,11 +9,12 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from tofg_data.ingest import layout
 from tofg_data.ingest import scene_schema as S
 from tofg_data.ingest.fingerprint import Fingerprint, fingerprint
-from tofg_data.ingest.scene_tables import log_scene_tables
+from tofg_data.ingest.scene_tables import READ_STEPS, log_scene_tables
 from tofg_data.nuplan.errors import NuPlanFormatError
 from tofg_data.nuplan.log_db import LogDB
 from tofg_data.nuplan.map_reader import map_gpkg_path
@@ -28,6 +29,17 @@ class LogJob:
     maps_root: Path
     out: Path
     force: bool = False
+    # where to report progress: anything with put((log, steps done, steps in all, stage)), e.g. a
+    # multiprocessing manager's queue; None reports nothing
+    progress: Any = None
+
+
+STEPS = len(READ_STEPS) + 2  # the source tables, writing, publishing
+
+
+def _report(job: LogJob, done: int, stage: str) -> None:
+    if job.progress is not None:
+        job.progress.put((job.db_path.stem, done, STEPS, stage))
 
 
 @dataclass(frozen=True)
@@ -76,7 +88,8 @@ def ingest_log(job: LogJob) -> LogOutcome:
                 raise NuPlanFormatError(job.db_path, f"log.logfile is {info.logfile!r} but the file is named {log!r}",
                                         table="log", column="logfile")
             map_gpkg_path(job.maps_root, info.map_version)  # the map must exist: fail now, not downstream
-            tables = log_scene_tables(db, fp.text)
+            steps = iter(range(1, len(READ_STEPS) + 1))
+            tables = log_scene_tables(db, fp.text, lambda table: _report(job, next(steps), f"read {table}"))
         staged = layout.staging_dir(job.out, log)
         schemas = {t.name: t for t in S.LOG_TABLES}
         try:
@@ -87,11 +100,13 @@ def ingest_log(job: LogJob) -> LogOutcome:
         except BaseException:
             shutil.rmtree(staged, ignore_errors=True)
             raise
+        _report(job, STEPS - 1, "written")
         rows = {name: t.num_rows for name, t in tables.items()}
         layout.publish_log(job.out, staged, info.map_version, log, {
             "log": log, "location": info.map_version, "format_version": S.INGEST_FORMAT_VERSION,
             "fingerprint": fp.to_json(), "rows": rows,
         })
+        _report(job, STEPS, "published")
         return LogOutcome(log, str(job.db_path), OK, info.map_version, rows, time.perf_counter() - t0, _peak_rss_mb())
     except NuPlanFormatError as exc:
         return LogOutcome(log, str(job.db_path), FAILED, seconds=time.perf_counter() - t0, peak_rss_mb=_peak_rss_mb(),

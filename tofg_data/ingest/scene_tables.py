@@ -6,6 +6,8 @@ time), the result is one Arrow table per scene table, columns in schema order.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import polars as pl
 import pyarrow as pa
@@ -21,16 +23,20 @@ def _arrow(df: pl.DataFrame, table: S.SceneTable) -> pa.Table:
     return df.select([c.name for c in table.columns]).to_arrow().cast(table.arrow_schema())
 
 
-def log_scene_tables(db: LogDB, fingerprint: str) -> dict[str, pa.Table]:
-    """Every log-level scene table of one validated log."""
-    info = db.log()
-    poses = db.ego_poses()
-    frames = db.lidar_pcs()
-    scenes = db.scenes()
-    tracks = db.tracks()
-    boxes = db.boxes()
-    lights = db.traffic_lights()
-    tags = db.scenario_tags()
+READ_STEPS = ("log", "ego_pose", "lidar_pc", "scene", "track", "lidar_box", "traffic_light_status", "scenario_tag")
+
+
+def log_scene_tables(db: LogDB, fingerprint: str,
+                     on_read: Callable[[str], None] = lambda table: None) -> dict[str, pa.Table]:
+    """Every log-level scene table of one validated log; ``on_read`` hears of each source table
+    read (READ_STEPS, in order), for progress bars."""
+    readers = (db.log, db.ego_poses, db.lidar_pcs, db.scenes, db.tracks, db.boxes, db.traffic_lights,
+               db.scenario_tags)
+    read = []
+    for name, reader in zip(READ_STEPS, readers):
+        read.append(reader())
+        on_read(name)
+    info, poses, frames, scenes, tracks, boxes, lights, tags = read
     epsg = poses["epsg"].drop_nulls()
     time_of = frames.select(pl.col("token").alias("frame_token"), "timestamp_us")
 
