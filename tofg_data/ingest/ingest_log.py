@@ -6,7 +6,7 @@ import resource
 import shutil
 import sqlite3
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -62,14 +62,17 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def _up_to_date(job: LogJob, log: str) -> tuple[bool, Fingerprint, dict | None]:
+def _up_to_date(job: LogJob, log: str, hasher: ThreadPoolExecutor) -> tuple[bool, Future[Fingerprint], dict | None]:
+    """Whether the log is already ingested from this content, and its fingerprint (a future:
+    a log seen for the first time is hashed on a thread while it is being read)."""
     marker = layout.read_marker(job.out, log)
     known = None
     if marker and marker.get("format_version") == S.INGEST_FORMAT_VERSION:
         known = Fingerprint.from_json(marker["fingerprint"])
-    current = fingerprint(job.db_path, known)
-    fresh = known is not None and current.same_content(known) and not job.force
-    return fresh, current, marker
+    current = hasher.submit(fingerprint, job.db_path, known)
+    if known is None or job.force:
+        return False, current, marker
+    return current.result().same_content(known), current, marker
 
 
 def ingest_log(job: LogJob) -> LogOutcome:
@@ -77,8 +80,9 @@ def ingest_log(job: LogJob) -> LogOutcome:
     bad log, it reports it."""
     t0 = time.perf_counter()
     log = job.db_path.stem
+    hasher = ThreadPoolExecutor(max_workers=1)
     try:
-        fresh, fp, marker = _up_to_date(job, log)
+        fresh, fp_future, marker = _up_to_date(job, log, hasher)
         if fresh:
             return LogOutcome(log, str(job.db_path), SKIPPED, marker.get("location"), marker.get("rows", {}),
                               time.perf_counter() - t0, _peak_rss_mb())
@@ -89,7 +93,9 @@ def ingest_log(job: LogJob) -> LogOutcome:
                                         table="log", column="logfile")
             map_gpkg_path(job.maps_root, info.map_version)  # the map must exist: fail now, not downstream
             steps = iter(range(1, len(READ_STEPS) + 1))
-            tables = log_scene_tables(db, fp.text, lambda table: _report(job, next(steps), f"read {table}"))
+            tables = log_scene_tables(db, lambda: fp_future.result().text,
+                                      lambda table: _report(job, next(steps), f"read {table}"))
+        fp = fp_future.result()
         staged = layout.staging_dir(job.out, log)
         schemas = {t.name: t for t in S.LOG_TABLES}
         try:
@@ -116,3 +122,5 @@ def ingest_log(job: LogJob) -> LogOutcome:
         kind = "" if isinstance(exc, (OSError, sqlite3.Error)) else "unexpected "
         return LogOutcome(log, str(job.db_path), FAILED, seconds=time.perf_counter() - t0,
                           peak_rss_mb=_peak_rss_mb(), reason=f"{kind}{type(exc).__name__}: {exc}")
+    finally:
+        hasher.shutdown(wait=True)

@@ -26,10 +26,11 @@ def _arrow(df: pl.DataFrame, table: S.SceneTable) -> pa.Table:
 READ_STEPS = ("log", "ego_pose", "lidar_pc", "scene", "track", "lidar_box", "traffic_light_status", "scenario_tag")
 
 
-def log_scene_tables(db: LogDB, fingerprint: str,
+def log_scene_tables(db: LogDB, fingerprint: Callable[[], str],
                      on_read: Callable[[str], None] = lambda table: None) -> dict[str, pa.Table]:
-    """Every log-level scene table of one validated log; ``on_read`` hears of each source table
-    read (READ_STEPS, in order), for progress bars."""
+    """Every log-level scene table of one validated log. ``fingerprint`` gives the source's
+    fingerprint text when the tables are built (the hash may still be running while the DB is
+    read); ``on_read`` hears of each source table read (READ_STEPS, in order), for progress."""
     readers = (db.log, db.ego_poses, db.lidar_pcs, db.scenes, db.tracks, db.boxes, db.traffic_lights,
                db.scenario_tags)
     read = []
@@ -75,7 +76,7 @@ def log_scene_tables(db: LogDB, fingerprint: str,
         "date": [info.date], "timestamp_us": [info.timestamp_us], "log_location": [info.location],
         "map_name": [info.map_version], "epsg": [int(epsg[0]) if len(epsg) else None],
         "duration_s": [float(ts[-1] - ts[0]) / 1e6 if len(ts) else 0.0], "frames": [frames.height],
-        "source_fingerprint": [fingerprint],
+        "source_fingerprint": [fingerprint()],
     })
 
     def timed(df: pl.DataFrame) -> pl.DataFrame:
