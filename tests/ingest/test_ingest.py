@@ -99,11 +99,13 @@ def test_maps_written_once_per_used_location(ingested, exact_world):
     assert not (out / "maps" / "location=us-ma-boston").exists()
 
 
-def test_a_second_map_of_a_location_is_refused(exact_world, noisy_world, tmp_path):
+def test_a_second_map_of_a_location_is_refused_before_its_logs_are_written(exact_world, noisy_world, tmp_path):
     out = tmp_path / "scenes"
     ingest([exact_world.root], exact_world.maps, out)  # Vegas of seed 3
     summary = ingest([noisy_world.root], noisy_world.maps, out)  # Vegas of seed 4: another city
-    assert summary.failed and "another map of us-nv-las-vegas-strip" in summary.map_failures[0][1]
+    (outcome,) = summary.outcomes
+    assert summary.failed and outcome.status == FAILED and "another map of us-nv-las-vegas-strip" in outcome.reason
+    assert not list(out.rglob(f"log={noisy_world.logs[0].stem}"))
 
 
 @pytest.mark.parametrize("workers", [1, 2])

@@ -62,6 +62,20 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+def check_map(out: Path, maps_root: Path, map_name: str, force: bool) -> tuple[Path, Fingerprint, dict | None]:
+    """The map's gpkg, its fingerprint and the scenes folder's map marker; refuses a gpkg other
+    than the one already in ``out`` for this location (its logs were matched to that one)
+    unless ``force``. Unchanged size and mtime skip re-hashing a large map on every run."""
+    gpkg = map_gpkg_path(maps_root, map_name)
+    marker = layout.read_marker(out, f"map.{map_name}")
+    known = Fingerprint.from_json(marker["fingerprint"]) if marker else None
+    fp = fingerprint(gpkg, known)
+    if known is not None and not fp.same_content(known) and not force:
+        raise NuPlanFormatError(gpkg, f"{out} already holds another map of {map_name} (a different gpkg); "
+                                      "ingest logs of this maps root into another --out, or pass --force")
+    return gpkg, fp, marker
+
+
 def _up_to_date(job: LogJob, log: str, hasher: ThreadPoolExecutor) -> tuple[bool, Future[Fingerprint], dict | None]:
     """Whether the log is already ingested from this content, and its fingerprint (a future:
     a log seen for the first time is hashed on a thread while it is being read)."""
@@ -91,7 +105,8 @@ def ingest_log(job: LogJob) -> LogOutcome:
             if info.logfile != log:
                 raise NuPlanFormatError(job.db_path, f"log.logfile is {info.logfile!r} but the file is named {log!r}",
                                         table="log", column="logfile")
-            map_gpkg_path(job.maps_root, info.map_version)  # the map must exist: fail now, not downstream
+            # the map must exist, and be the one this scenes folder holds: fail now, not downstream
+            check_map(job.out, job.maps_root, info.map_version, job.force)
             steps = iter(range(1, len(READ_STEPS) + 1))
             tables = log_scene_tables(db, lambda: fp_future.result().text,
                                       lambda table: _report(job, next(steps), f"read {table}"))

@@ -16,11 +16,11 @@ from tofg_data.atomic_files import atomic_output
 from tofg_data.executors import make_executor
 from tofg_data.ingest import layout
 from tofg_data.ingest import scene_schema as S
-from tofg_data.ingest.fingerprint import fingerprint
-from tofg_data.ingest.ingest_log import FAILED, OK, SKIPPED, LogJob, LogOutcome, ingest_log
+from tofg_data.ingest.fingerprint import Fingerprint
+from tofg_data.ingest.ingest_log import FAILED, OK, SKIPPED, LogJob, LogOutcome, check_map, ingest_log
 from tofg_data.ingest.scene_tables import map_scene_tables
 from tofg_data.nuplan.errors import NuPlanFormatError
-from tofg_data.nuplan.map_reader import map_gpkg_path, read_map
+from tofg_data.nuplan.map_reader import read_map
 
 
 @dataclass(frozen=True)
@@ -75,29 +75,21 @@ def find_logs(inputs: Sequence[Path]) -> list[Path]:
 
 
 def _ingest_map(maps_root: Path, out: Path, map_name: str, force: bool) -> None:
-    """Write one map's scene tables unless already written from the same gpkg content.
-
-    A scenes folder holds one map per location: the logs in it were matched to that map, so a
-    different gpkg for the same location is refused unless ``force``.
-    """
-    gpkg = map_gpkg_path(maps_root, map_name)
+    """Write one map's scene tables unless already written from the same gpkg content (one map
+    per location in a scenes folder: see ``check_map``)."""
+    _, fp, marker = check_map(out, maps_root, map_name, force)
     folder = out / layout.MAPS / f"location={map_name}"
-    marker = layout.read_marker(out, f"map.{map_name}")
-    fp = fingerprint(gpkg)
-    same = marker and marker.get("fingerprint", {}).get("sha256") == fp.sha256
-    if same and marker.get("format_version") == S.INGEST_FORMAT_VERSION and all(
-            (folder / f"{t.name}.parquet").is_file() for t in S.MAP_TABLES):
+    if marker and Fingerprint.from_json(marker["fingerprint"]).same_content(fp) and \
+            marker.get("format_version") == S.INGEST_FORMAT_VERSION and not force and \
+            all((folder / f"{t.name}.parquet").is_file() for t in S.MAP_TABLES):
         return
-    if marker and not same and not force:
-        raise NuPlanFormatError(gpkg, f"{out} already holds another map of {map_name} (a different gpkg); "
-                                      "ingest logs of this maps root into another --out, or pass --force")
     tables = map_scene_tables(read_map(maps_root, map_name))
     for t in S.MAP_TABLES:
         with atomic_output(folder / f"{t.name}.parquet") as tmp:
             layout.write_parquet(tables[t.name], tmp, t, fp.text)
     layout.write_atomic_json(layout.marker_path(out, f"map.{map_name}"), {
         "map": map_name, "format_version": S.INGEST_FORMAT_VERSION,
-        "fingerprint": {"sha256": fp.sha256, "size": fp.size},
+        "fingerprint": fp.to_json(),
         "rows": {t.name: tables[t.name].num_rows for t in S.MAP_TABLES},
     })
 
