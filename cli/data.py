@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskProgressColumn, TextColumn, TimeElapsedColumn
 from rich.markup import escape
 from rich.table import Table
 
@@ -86,14 +86,22 @@ def synth(
         _error(exc)
         raise typer.Exit(2) from None
     t0 = time.perf_counter()
-    with Progress(TextColumn("[bold]synth"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+    with Progress(TextColumn("{task.fields[what]}"), BarColumn(), TaskProgressColumn(), TimeElapsedColumn(),
                   TextColumn("{task.description}"), console=console) as progress:
-        task = progress.add_task("maps of 4 cities", total=logs)
+        task = progress.add_task("maps of 4 cities", total=logs, what="[bold]synth[/bold] logs")
+        per_log: dict[str, int] = {}
+
+        def step(log: str, done_steps: int, steps: int, stage: str) -> None:
+            if log not in per_log:
+                per_log[log] = progress.add_task(log, total=steps, what="  one log  ")
+            progress.update(per_log[log], completed=done_steps, description=f"{log}: {stage}")
 
         def done(stats) -> None:
+            if stats.log_name in per_log:
+                progress.remove_task(per_log.pop(stats.log_name))
             progress.update(task, advance=1, description=stats.log_name)
 
-        stats = generate(out, config, workers=workers, on_log_done=done)
+        stats = generate(out, config, workers=workers, on_log_done=done, on_progress=step)
     wall = time.perf_counter() - t0
     simulated = sum(s.duration_s for s in stats)
     total_bytes = sum(s.db_bytes for s in stats)

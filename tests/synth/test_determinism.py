@@ -29,3 +29,13 @@ def test_another_seed_gives_another_world(tmp_path):
     index = "maps/nuplan-maps-v1.0.json"  # names the four map versions: the same for any seed
     assert a.pop(index) == b.pop(index)
     assert not set(a.values()) & set(b.values())
+
+
+def test_progress_follows_each_log_to_its_end(tmp_path):
+    events = []
+    stats = generate(tmp_path, SynthConfig(logs=2, duration_s=30, seed=5), workers=2,
+                     on_progress=lambda *e: events.append(e))
+    for s in stats:
+        mine = [e for e in events if e[0] == s.log_name]
+        done = [d for _, d, _, _ in mine]
+        assert done == sorted(done) and done[-1] == mine[-1][2] and mine[-1][3] == "written"

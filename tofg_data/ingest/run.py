@@ -3,17 +3,14 @@ summarise. Incremental: a log already ingested from the same content and format 
 
 from __future__ import annotations
 
-import multiprocessing
-import queue
-import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 from tofg_data.atomic_files import atomic_output
 from tofg_data.executors import make_executor
+from tofg_data.executors.progress import ProgressCallback, progress_queue
 from tofg_data.ingest import layout
 from tofg_data.ingest import scene_schema as S
 from tofg_data.ingest.fingerprint import Fingerprint
@@ -94,34 +91,6 @@ def _ingest_map(maps_root: Path, out: Path, map_name: str, force: bool) -> None:
     })
 
 
-ProgressCallback = Callable[[str, int, int, str], None]  # (log, steps done, steps in all, stage)
-
-
-@contextmanager
-def _progress_queue(config: IngestConfig, on_progress: ProgressCallback | None) -> Iterator[object | None]:
-    """A queue the ingesting processes put progress on, drained into ``on_progress`` by a thread
-    of this process. Local runs only: Ray tasks report when they finish."""
-    if on_progress is None or config.executor != "local":
-        yield None
-        return
-    manager = multiprocessing.get_context("forkserver").Manager() if config.workers > 1 else None
-    q = manager.Queue() if manager else queue.SimpleQueue()
-
-    def drain() -> None:
-        while (item := q.get()) is not None:
-            on_progress(*item)
-
-    thread = threading.Thread(target=drain, daemon=True)
-    thread.start()
-    try:
-        yield q
-    finally:
-        q.put(None)
-        thread.join()
-        if manager:
-            manager.shutdown()
-
-
 def ingest(inputs: Sequence[Path], maps_root: Path, out: Path, config: IngestConfig = IngestConfig(),
            on_log_done: Callable[[LogOutcome], None] | None = None,
            on_progress: ProgressCallback | None = None) -> IngestSummary:
@@ -133,7 +102,7 @@ def ingest(inputs: Sequence[Path], maps_root: Path, out: Path, config: IngestCon
     layout.clean_stale_staging(out)
     outcomes = []
     executor = make_executor(config.executor, config.workers, config.address)
-    with _progress_queue(config, on_progress) as progress:
+    with progress_queue(config.executor == "local", config.workers, on_progress) as progress:
         jobs = [LogJob(p, maps_root, out, config.force, progress) for p in logs]
         for outcome in executor.map_unordered(ingest_log, jobs):
             outcomes.append(outcome)

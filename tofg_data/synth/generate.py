@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from tofg_data.executors import make_executor
+from tofg_data.executors.progress import ProgressCallback, progress_queue
 from tofg_data.nuplan.locations import LOCATIONS, Location, location
 from tofg_data.nuplan.map_writer import write_maps_root
 from tofg_data.synth.city import City, CityConfig, build_city
@@ -94,26 +95,37 @@ def log_specs(config: SynthConfig) -> list[LogSpec]:
     return specs
 
 
-def _make_log(args: tuple[SynthConfig, LogSpec, Path]) -> LogStats:
-    config, spec, logs_dir = args
+def _make_log(args: tuple[SynthConfig, LogSpec, Path, object | None]) -> LogStats:
+    config, spec, logs_dir, progress = args
+
+    def report(done: int, total: int, stage: str) -> None:
+        if progress is not None:
+            progress.put((spec.log_name, done, total, stage))
+
     city = city_of(config, spec.location)
     net = build_network(city)
     signals = build_signal_plan(city, net.fid)
-    recording = simulate_log(spec, city, net, signals)
-    return write_log(spec, city, net, recording, logs_dir / f"{spec.log_name}.db")
+    recording = simulate_log(spec, city, net, signals,
+                             lambda done, total: report(done, total + 1, f"simulated {done * 0.05:.0f} s"))
+    stats = write_log(spec, city, net, recording, logs_dir / f"{spec.log_name}.db")
+    report(recording.n_frames + 1, recording.n_frames + 1, "written")
+    return stats
 
 
 def generate(out: Path, config: SynthConfig, workers: int = 1,
-             on_log_done: Callable[[LogStats], None] | None = None) -> list[LogStats]:
-    """Write maps for all four locations and ``config.logs`` logs under ``out``."""
+             on_log_done: Callable[[LogStats], None] | None = None,
+             on_progress: ProgressCallback | None = None) -> list[LogStats]:
+    """Write maps for all four locations and ``config.logs`` logs under ``out``;
+    ``on_progress(log, done, total, stage)`` follows each log as it is simulated."""
     out = Path(out)
     write_maps_root(out / MAPS_DIR, {loc.map_name: city_layers(city_of(config, loc)) for loc in LOCATIONS})
     logs_dir = out / LOGS_DIR
     logs_dir.mkdir(parents=True, exist_ok=True)
-    jobs = [(config, spec, logs_dir) for spec in log_specs(config)]
     stats: list[LogStats] = []
-    for s in make_executor("local", workers).map_unordered(_make_log, jobs):
-        stats.append(s)
-        if on_log_done:
-            on_log_done(s)
+    with progress_queue(True, workers, on_progress) as progress:
+        jobs = [(config, spec, logs_dir, progress) for spec in log_specs(config)]
+        for s in make_executor("local", workers).map_unordered(_make_log, jobs):
+            stats.append(s)
+            if on_log_done:
+                on_log_done(s)
     return sorted(stats, key=lambda s: [j[1].log_name for j in jobs].index(s.log_name))

@@ -9,6 +9,7 @@ into nuPlan's tables is ``log_tables.py``'s job.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -29,6 +30,7 @@ from tofg_data.synth.traffic import LaneChange, TrafficConfig, TrafficSim
 
 # actor ids: simulated vehicles keep their index (the ego is 0), then pedestrians, then statics
 PED_BASE, STATIC_BASE = 1_000_000, 2_000_000
+PROGRESS_FRAMES = 200  # 10 s of log
 LIGHTS_RANGE_M = 60.0  # statuses are recorded for intersections whose centre is this close
 BOX_FIELDS = ("frame", "actor", "x", "y", "yaw", "vx", "vy", "lane", "other_lane")
 
@@ -126,8 +128,10 @@ def _true_lanes(sim: TrafficSim, idx: np.ndarray, progress: np.ndarray) -> tuple
     return lane, other
 
 
-def simulate_log(spec: LogSpec, city: City, net: Network, signals: SignalPlan) -> Recording:
-    """Warm the traffic up, then record ``spec.duration_s`` of it around the ego."""
+def simulate_log(spec: LogSpec, city: City, net: Network, signals: SignalPlan,
+                 on_frames: Callable[[int, int], None] = lambda done, total: None) -> Recording:
+    """Warm the traffic up, then record ``spec.duration_s`` of it around the ego;
+    ``on_frames(done, total)`` hears of every PROGRESS_FRAMES recorded frames."""
     rng = np.random.default_rng(spec.seed)
     sim = TrafficSim(net, signals, spec.traffic, rng)
     peds = spawn_pedestrians(city, spec.objects, rng)
@@ -146,6 +150,8 @@ def simulate_log(spec: LogSpec, city: City, net: Network, signals: SignalPlan) -
     inter_y = np.array([c.y for c in centres])
     signalised = net.is_connector & (signals.status(0.0) != NO_SIGNAL) & (net.intersection >= 0)
     for k in range(n + 1):
+        if k % PROGRESS_FRAMES == 0:
+            on_frames(k, n)
         x, y, h = sim.poses()
         progress = sim.lateral_progress()
         status = signals.status(sim.t_s)
