@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskProgressColumn, TextColumn, TimeElapsedColumn
+from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn, TimeElapsedColumn
 from rich.markup import escape
 from rich.table import Table
 
@@ -28,6 +28,33 @@ LOCATION_NAMES = ", ".join(loc.map_name for loc in LOCATIONS)
 def _error(message: object) -> None:
     """An error line; the message is printed as text (paths and reasons may hold brackets)."""
     console.print(f"[red]error:[/red] {escape(str(message))}")
+
+
+class _LogBars:
+    """An overall bar of logs plus one bar per log in progress (removed when it finishes)."""
+
+    def __init__(self, verb: str, total: int, description: str = "") -> None:
+        self.progress = Progress(TextColumn("{task.fields[what]}"), BarColumn(), TaskProgressColumn(),
+                                 TimeElapsedColumn(), TextColumn("{task.description}"), console=console)
+        self.overall = self.progress.add_task(description, total=total, what=f"[bold]{verb}[/bold] logs")
+        self.per_log: dict[str, int] = {}
+
+    def step(self, log: str, done_steps: int, steps: int, stage: str) -> None:
+        if log not in self.per_log:
+            self.per_log[log] = self.progress.add_task(log, total=steps, what="  one log  ")
+        self.progress.update(self.per_log[log], completed=done_steps, description=f"{log}: {stage}")
+
+    def finish(self, log: str, description: str) -> None:
+        if log in self.per_log:
+            self.progress.remove_task(self.per_log.pop(log))
+        self.progress.update(self.overall, advance=1, description=description)
+
+    def __enter__(self) -> _LogBars:
+        self.progress.__enter__()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.progress.__exit__(*exc)
 
 
 def _print_reports(db_paths: list[Path], maps_root: Path | None) -> None:
@@ -86,22 +113,9 @@ def synth(
         _error(exc)
         raise typer.Exit(2) from None
     t0 = time.perf_counter()
-    with Progress(TextColumn("{task.fields[what]}"), BarColumn(), TaskProgressColumn(), TimeElapsedColumn(),
-                  TextColumn("{task.description}"), console=console) as progress:
-        task = progress.add_task("maps of 4 cities", total=logs, what="[bold]synth[/bold] logs")
-        per_log: dict[str, int] = {}
-
-        def step(log: str, done_steps: int, steps: int, stage: str) -> None:
-            if log not in per_log:
-                per_log[log] = progress.add_task(log, total=steps, what="  one log  ")
-            progress.update(per_log[log], completed=done_steps, description=f"{log}: {stage}")
-
-        def done(stats) -> None:
-            if stats.log_name in per_log:
-                progress.remove_task(per_log.pop(stats.log_name))
-            progress.update(task, advance=1, description=stats.log_name)
-
-        stats = generate(out, config, workers=workers, on_log_done=done, on_progress=step)
+    with _LogBars("synth", logs, "maps of 4 cities") as bars:
+        stats = generate(out, config, workers=workers, on_log_done=lambda s: bars.finish(s.log_name, s.log_name),
+                         on_progress=bars.step)
     wall = time.perf_counter() - t0
     simulated = sum(s.duration_s for s in stats)
     total_bytes = sum(s.db_bytes for s in stats)
@@ -171,26 +185,16 @@ def ingest(
         _error(f"--executor must be local or ray, got {executor!r}")
         raise typer.Exit(2)
     config = IngestConfig(workers=workers, executor=executor, address=address, force=force, keep_going=keep_going)
-    with Progress(TextColumn("{task.fields[what]}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                  TextColumn("{task.description}"), console=console) as progress:
-        task = progress.add_task("", total=n_logs, what="[bold]ingest[/bold] logs")
-        per_log: dict[str, int] = {}
-
-        def step(log: str, done_steps: int, steps: int, stage: str) -> None:
-            if log not in per_log:
-                per_log[log] = progress.add_task(log, total=steps, what="  one log  ")
-            progress.update(per_log[log], completed=done_steps, description=f"{log}: {stage}")
+    with _LogBars("ingest", n_logs) as bars:
 
         def done(o) -> None:
-            if o.log in per_log:
-                progress.remove_task(per_log.pop(o.log))
-            progress.update(task, advance=1, description=f"{o.log} {o.status}")
+            bars.finish(o.log, f"{o.log} {o.status}")
             if o.status == FAILED:
                 where = ", ".join(f"{k} {v}" for k, v in (("table", o.table), ("column", o.column), ("row", o.row)) if v)
-                progress.console.print(f"[red]failed[/red] {escape(o.db_path)}{escape(': ' + where) if where else ''}: "
-                                       f"{escape(str(o.reason))}")
+                console.print(f"[red]failed[/red] {escape(o.db_path)}{escape(': ' + where) if where else ''}: "
+                              f"{escape(str(o.reason))}")
 
-        summary = run_ingest(inputs, maps, out, config, on_log_done=done, on_progress=step)
+        summary = run_ingest(inputs, maps, out, config, on_log_done=done, on_progress=bars.step)
     table = Table(title=f"ingest into {out}")
     for col in ("logs ok", "skipped", "failed", *summary.rows().keys(), "seconds", "peak RSS MB/worker"):
         table.add_column(col, justify="right")
