@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 
+from tofg_data.ingest.run import ingest
 from tofg_data.synth.generate import LOGS_DIR, MAPS_DIR, SynthConfig, generate
 
 # two cities, right- and left-hand traffic, exact (no perception noise)
@@ -32,3 +33,12 @@ def noisy_world(tmp_path_factory) -> World:
     config = SynthConfig(logs=1, duration_s=40, seed=4, density="busy", noise=True)
     root = tmp_path_factory.mktemp("noisy_world")
     return World(root, config, generate(root, config))
+
+
+@pytest.fixture(scope="session")
+def exact_scenes(exact_world, tmp_path_factory) -> Path:
+    """``exact_world`` ingested: the scenes folder of the later stages."""
+    out = tmp_path_factory.mktemp("exact_scenes")
+    summary = ingest([exact_world.root / LOGS_DIR], exact_world.maps, out)
+    assert not summary.failed
+    return out

@@ -7,7 +7,7 @@ import pytest
 import shapely
 
 from tofg_data.mining.lane_changes import detect_lane_changes
-from tofg_data.mining.scene_map import SceneMap
+from tofg_data.scenes.scene_map import SceneMap
 
 W = 3.5  # lane width
 HZ = 20

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 
-from tofg_data.mining.scene_map import SceneMap, _next_lanes
+from tofg_data.scenes.scene_map import SceneMap
 
 
 @dataclass(frozen=True)
@@ -115,7 +115,7 @@ def detect_lane_changes(m: SceneMap, t_us: np.ndarray, x: np.ndarray, y: np.ndar
     for s1, e1, q in lane_runs[1:]:
         side = None
         if p != q and q not in _next_lanes(m, p) and q not in [int(c) for c in m.successors[p]]:
-            side = m.neighbour_side(p, q)  # otherwise: driving on, not changing lanes
+            side = neighbour_side(m, p, q)  # otherwise: driving on, not changing lanes
         if side is not None and not _arrives(m, x[s1:e1], y[s1:e1], q, config.arrive_m):
             continue  # over the boundary and back without reaching the lane: an aborted change
         if side is not None:
@@ -157,3 +157,30 @@ def _event(m: SceneMap, t_us, x, y, s0, e1, e0, s1, p, q, side, config) -> LaneC
     confidence = float(np.mean(steps > -0.02)) if len(steps) else 0.0
     return LaneChangeEvent(side, int(m.id[p]), int(m.id[q]), int(start), int(round(crossing)), int(end),
                            round(confidence, 3))
+
+
+def neighbour_side(m: SceneMap, a: int, b: int) -> str | None:
+    """'left' / 'right' if lane ``b`` is beside ``a``, directly or across a connector (a's
+    neighbour continues into b, or a continues into b's neighbour); else None."""
+    for side, arr in (("left", m.left), ("right", m.right)):
+        if arr[a] == b:
+            return side
+        na = arr[a]
+        if na >= 0 and _reach(m, na, b):
+            return side
+        if any(arr[x] >= 0 and arr[x] == b for x in _next_lanes(m, a)):
+            return side
+    return None
+
+
+def _next_lanes(m: SceneMap, a: int) -> list[int]:
+    """Lanes one connector ahead of ``a``."""
+    out = []
+    for c in m.successors[a]:
+        out += [int(x) for x in m.successors[c]] if m.is_connector[c] else [int(c)]
+    return out
+
+
+def _reach(m: SceneMap, a: int, b: int) -> bool:
+    """``b`` follows ``a`` through at most one connector."""
+    return b in _next_lanes(m, a) or b in [int(c) for c in m.successors[a]]

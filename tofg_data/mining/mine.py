@@ -16,7 +16,7 @@ import polars as pl
 
 from tofg_data.atomic_files import atomic_output
 from tofg_data.mining.lane_changes import LaneChangeConfig, detect_lane_changes
-from tofg_data.mining.scene_map import SceneMap
+from tofg_data.scenes.scene_map import SceneMap
 from tofg_data.nuplan.vehicle import EGO_REAR_AXLE_TO_CENTER_M
 
 LANE_CHANGE, RANDOM, TAG_PREFIX = "lane-change", "random", "tag:"

@@ -1,5 +1,5 @@
-"""A map's lane graph as ingest wrote it (scenes/maps/location=<name>/lanes.parquet), ready for
-map matching: geometry decoded once, neighbours and successors as index arrays."""
+"""A map's lane graph as ingest wrote it (scenes/maps/location=<name>/lanes.parquet): geometry
+decoded once, neighbours and successors as row-index arrays. Read by mining and the TOFG builder."""
 
 from __future__ import annotations
 
@@ -51,29 +51,3 @@ class SceneMap:
             polygon=shapely.from_wkb(df["polygon_wkb"].to_numpy()),
             width_m=df["width_m"].to_numpy(),
         )
-
-    def neighbour_side(self, a: int, b: int) -> str | None:
-        """'left' / 'right' if lane ``b`` is beside ``a``, directly or across a connector (a's
-        neighbour continues into b, or a continues into b's neighbour); else None."""
-        for side, arr in (("left", self.left), ("right", self.right)):
-            if arr[a] == b:
-                return side
-            na = arr[a]
-            if na >= 0 and _reach(self, na, b):
-                return side
-            if any(arr[x] >= 0 and arr[x] == b for x in _next_lanes(self, a)):
-                return side
-        return None
-
-
-def _next_lanes(m: SceneMap, a: int) -> list[int]:
-    """Lanes one connector ahead of ``a``."""
-    out = []
-    for c in m.successors[a]:
-        out += [int(x) for x in m.successors[c]] if m.is_connector[c] else [int(c)]
-    return out
-
-
-def _reach(m: SceneMap, a: int, b: int) -> bool:
-    """``b`` follows ``a`` through at most one connector."""
-    return b in _next_lanes(m, a) or b in [int(c) for c in m.successors[a]]
