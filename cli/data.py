@@ -153,6 +153,52 @@ def plot_cmd(
     console.print(f"picture: {png}")
 
 
+def _tofg_config(preset_name: str, config_file: Path | None):
+    from tofg_data.tofg.config import load_config, preset
+
+    try:
+        return load_config(config_file) if config_file else preset(preset_name)
+    except ValueError as exc:
+        _error(exc)
+        raise typer.Exit(2) from None
+
+
+@app.command()
+def render(
+    scenes: Path = typer.Option(..., "--scenes", help="Scenes folder written by tofg-data ingest."),
+    scenarios: Path = typer.Option(..., "--scenarios", help="Scenario table from tofg-data mine / split."),
+    scenario: str = typer.Option("0", "--scenario", help="Row number in the table, or the anchor token (hex)."),
+    out: Path = typer.Option(Path("sample.png"), "--out", help="PNG to write."),
+    preset_name: str = typer.Option("paper", "--preset", help="TOFG config preset: paper or fast."),
+    config_file: Path | None = typer.Option(None, "--config", help="JSON file of TOFG config fields (overrides --preset)."),
+    edges: str = typer.Option("succ_1,interact,temporal", "--edges",
+                              help="Edge types to draw: comma-separated succ_1..succ_4, pred_1..pred_4, left, right, "
+                                   "interact, temporal; or all / none."),
+) -> None:
+    """Build one scenario's TOFG and draw it: segments coloured by occupancy and flow, edges by type,
+    the ego's nodes in red, older frames fainter, the ego's future dashed."""
+    import polars as pl
+
+    from tofg_data.plots.tofg_sample import parse_edge_types, plot_sample
+    from tofg_data.tofg.errors import SampleError
+    from tofg_data.tofg.scenario_samples import ScenarioSampler, select_scenario
+
+    config = _tofg_config(preset_name, config_file)
+    try:
+        edge_types = parse_edge_types(edges)
+        row = select_scenario(pl.read_parquet(scenarios), scenario)
+        sample = ScenarioSampler(scenes, config).build(row)
+    except (OSError, ValueError, KeyError, SampleError, pl.exceptions.PolarsError) as exc:
+        _error(exc.args[0] if isinstance(exc, KeyError) else exc)
+        raise typer.Exit(1) from None
+    png = plot_sample(sample, out, edge_types, radius_m=config.map_radius_m)
+    frames = sample["agent_history"].shape[1]
+    console.print(f"{row['log']} @ {row['anchor_token']} ({row.get('kind', '')}): "
+                  f"{len(sample['node_features']) // frames} nodes x {frames} frames, {len(sample['edge_type'])} edges, "
+                  f"{int(sample['node_features'][:, 4].sum())} occupied")
+    console.print(f"picture: {png}")
+
+
 @app.command()
 def ingest(
     inputs: list[Path] = typer.Argument(..., help="Log DBs (.db) or folders searched recursively for them."),

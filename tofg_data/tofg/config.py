@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 import json
 from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
 
 
 @dataclass(frozen=True)
@@ -83,3 +84,17 @@ def preset(name: str, **overrides: object) -> TofgConfig:
     if name not in PRESETS:
         raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
     return replace(PRESETS[name], **overrides)
+
+
+def load_config(path: Path) -> TofgConfig:
+    """A config from a JSON file of TofgConfig fields (missing ones take the paper defaults)."""
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{path}: cannot read a TOFG config: {exc}") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: a TOFG config is a JSON object of fields")
+    try:
+        return TofgConfig.from_dict(data)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{path}: {exc}") from None
