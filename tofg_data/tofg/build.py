@@ -19,7 +19,7 @@ from tofg_data.tofg.errors import SampleError
 from tofg_data.tofg.geometry import rotate, to_frame
 from tofg_data.tofg.interaction import interaction_edges
 from tofg_data.tofg.occupancy import NodeRectangles, occupy
-from tofg_data.tofg.occupants import Origin, frame_occupants, history_frames, occupant_tracks, origin_of
+from tofg_data.tofg.occupants import Occupants, Origin, frame_occupants, history_frames, occupant_tracks, origin_of
 from tofg_data.tofg.sample import FEATURE, NODE_FEATURES, EdgeType, encode_provenance
 from tofg_data.tofg.static_map import StaticMap
 from tofg_data.tofg.temporal import temporal_edges
@@ -54,20 +54,18 @@ def build_tofg(static: StaticMap, log: SceneLog, anchor_frame: int, config: Tofg
     features[:, :, FEATURE["vec_x"]], features[:, :, FEATURE["vec_y"]] = vx, vy
     features[:, :, FEATURE["on_route"]] = np.isin(graph.roadblock_id[lane], route)
 
+    occ = Occupants.concat([frame_occupants(log, int(f), origin, occupant_track) for f in frames])
+    owner = occupy(rects, occ, t_frames, config.overlap_area_m2)
     interact: list[tuple[np.ndarray, np.ndarray]] = []
     temporal: list[tuple[np.ndarray, np.ndarray]] = []
-    previous = None
     for k, frame in enumerate(frames):
-        occ = frame_occupants(log, int(frame), origin, occupant_track)
-        owner = occupy(rects, occ, config.overlap_area_m2)
-        _frame_features(features[k], owner, occ, light_one_hot(log, int(frame), lane_id, is_connector),
+        _frame_features(features[k], owner[k], occ, light_one_hot(log, int(frame), lane_id, is_connector),
                         (log.frame_timestamp_us[frame] - origin.timestamp_us) / 1e6)
-        s, d = interaction_edges(owner, occ, mx, my, config.interaction_radius_m)
+        s, d = interaction_edges(owner[k], occ, mx, my, config.interaction_radius_m)
         interact.append((s + k * n_nodes, d + k * n_nodes))
-        if previous is not None:
-            s, d = temporal_edges(previous[0], previous[1], owner, occ, mx, my)
+        if k > 0:
+            s, d = temporal_edges(owner[k - 1], owner[k], occ, mx, my)
             temporal.append((s + (k - 1) * n_nodes, d + k * n_nodes))
-        previous = (owner, occ)
     current = features[-1]
     ego_nodes = (t_frames - 1) * n_nodes + np.flatnonzero(current[:, FEATURE["occupant_is_ego"]] > 0)
 

@@ -9,7 +9,8 @@ import numpy as np
 _CORNER_SIGNS = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
 
 
-def to_frame(x: np.ndarray, y: np.ndarray, origin_x: float, origin_y: float, yaw: float) -> tuple[np.ndarray, np.ndarray]:
+def to_frame(x: np.ndarray, y: np.ndarray, origin_x: float, origin_y: float,
+             yaw: float) -> tuple[np.ndarray, np.ndarray]:
     """Points in the frame at (origin, yaw): x forward along yaw, y to the left."""
     c, s = np.cos(yaw), np.sin(yaw)
     dx, dy = np.asarray(x) - origin_x, np.asarray(y) - origin_y
@@ -49,38 +50,41 @@ def separated(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def overlap_area(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(P,) exact intersection areas of convex quadrilaterals a[p] and b[p] ((P, 4, 2) corners,
-    counter-clockwise): a clipped by b's four edges (Sutherland-Hodgman), all pairs at once."""
+    counter-clockwise): a clipped by b's four edges (Sutherland-Hodgman), all pairs at once.
+
+    A clipped polygon is held in 8 vertex slots (a quadrilateral cut by 4 half-planes has at most
+    8), vertices first; slot 8 is scratch for the discarded."""
     p = len(a)
-    poly = np.zeros((p, 8, 2))
+    rows, slots = np.arange(p), np.arange(8)[None, :]
+    poly = np.zeros((p, 9, 2))
     poly[:, :4] = a
     count = np.full(p, 4)
-    rows = np.arange(p)[:, None]
     for e in range(4):
-        ex, ey = b[:, e], b[:, (e + 1) % 4]
-        # signed distance (scaled) of each vertex to the clip edge, >= 0 inside
-        dx, dy = (ey - ex)[:, 0], (ey - ex)[:, 1]
-        side = dx[:, None] * (poly[:, :, 1] - ex[:, None, 1]) - dy[:, None] * (poly[:, :, 0] - ex[:, None, 0])
-        k = np.arange(8)[None, :]
-        valid = k < count[:, None]
-        nxt = np.where(k + 1 < count[:, None], k + 1, 0)
-        side_n = np.take_along_axis(side, nxt, axis=1)
-        poly_n = np.take_along_axis(poly, nxt[:, :, None], axis=1)
-        inside, inside_n = side >= 0, side_n >= 0
-        crossing = valid & (inside != inside_n)
+        start, direction = b[:, e], b[:, (e + 1) % 4] - b[:, e]
+        v = poly[:, :8]
+        # >= 0 on the inner (left) side of the clip edge
+        side = direction[:, None, 0] * (v[:, :, 1] - start[:, None, 1]) \
+            - direction[:, None, 1] * (v[:, :, 0] - start[:, None, 0])
+        last = np.maximum(count - 1, 0)
+        side_n, v_n = np.roll(side, -1, axis=1), np.roll(v, -1, axis=1)
+        side_n[rows, last], v_n[rows, last] = side[:, 0], v[:, 0]  # the last vertex closes to the first
+        valid = slots < count[:, None]
+        inside = side >= 0
+        crossing = valid & (inside != (side_n >= 0))
         with np.errstate(divide="ignore", invalid="ignore"):
             t = np.where(crossing, side / (side - side_n), 0.0)
-        cut = poly + t[:, :, None] * (poly_n - poly)
-        # each vertex emits itself (if inside) then the crossing point (if its edge crosses)
-        cand = np.stack([poly, cut], axis=2).reshape(p, 16, 2)
+        cut = v + t[:, :, None] * (v_n - v)
+        # each vertex emits itself (if inside), then the crossing point (if its edge crosses)
         keep = np.stack([valid & inside, crossing], axis=2).reshape(p, 16)
-        order = np.argsort(~keep, axis=1, kind="stable")[:, :8]
-        poly = cand[rows, order]
+        candidates = np.stack([v, cut], axis=2).reshape(p, 16, 2)
+        position = np.cumsum(keep, axis=1) - 1
+        poly = np.zeros((p, 9, 2))
+        poly[rows[:, None], np.where(keep & (position < 8), position, 8)] = candidates
         count = np.minimum(keep.sum(axis=1), 8)
-    k = np.arange(8)[None, :]
-    nxt = np.where(k + 1 < count[:, None], k + 1, 0)
-    x, y = poly[:, :, 0], poly[:, :, 1]
-    xn, yn = np.take_along_axis(x, nxt, axis=1), np.take_along_axis(y, nxt, axis=1)
-    cross = np.where(k < count[:, None], x * yn - xn * y, 0.0)
+    v = poly[:, :8]
+    v_n = np.roll(v, -1, axis=1)
+    v_n[rows, np.maximum(count - 1, 0)] = v[:, 0]
+    cross = np.where(slots < count[:, None], v[:, :, 0] * v_n[:, :, 1] - v_n[:, :, 0] * v[:, :, 1], 0.0)
     return np.where(count >= 3, np.abs(cross.sum(axis=1)) / 2, 0.0)
 
 

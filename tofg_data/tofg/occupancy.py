@@ -45,9 +45,10 @@ class NodeRectangles:
         return len(self.x)
 
 
-def occupy(nodes: NodeRectangles, occ: Occupants, overlap_area_m2: float) -> np.ndarray:
-    """(N,) position in ``occ`` of each node's occupant, -1 where none."""
-    owner = np.full(len(nodes), -1, dtype=np.int64)
+def occupy(nodes: NodeRectangles, occ: Occupants, frames: int, overlap_area_m2: float) -> np.ndarray:
+    """(frames, N) position in ``occ`` of each node's occupant at each frame, -1 where none (all
+    frames in one pass: the same nodes, the occupants of every frame)."""
+    owner = np.full((frames, len(nodes)), -1, dtype=np.int64)
     if len(nodes) == 0 or len(occ) == 0:
         return owner
     occ_radius = np.hypot(occ.length, occ.width) / 2
@@ -66,7 +67,8 @@ def occupy(nodes: NodeRectangles, occ: Occupants, overlap_area_m2: float) -> np.
     hit = overlap_area(rect, box) > overlap_area_m2
     o, n = o[hit], n[hit]
     dist = point_box_distance(nodes.x[n], nodes.y[n], occ.x[o], occ.y[o], occ.yaw[o], occ.length[o], occ.width[o])
-    best = np.lexsort((occ.index[o], dist, n))
-    best = best[group_first(n[best])]
-    owner[n[best]] = o[best]
+    slot = occ.frame[o] * len(nodes) + n
+    best = np.lexsort((occ.index[o], dist, slot))
+    best = best[group_first(slot[best])]
+    owner.reshape(-1)[slot[best]] = o[best]
     return owner

@@ -3,7 +3,7 @@ per frame the ego and the boxes of occupant categories, in the ego frame at t0."
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -27,10 +27,11 @@ class Origin:
 
 @dataclass(frozen=True, eq=False)
 class Occupants:
-    """Occupants of one frame in the ego frame at t0; ``index`` 0 is the ego, 1 + k is track k
+    """Occupants in the ego frame at t0, frame by frame; ``index`` 0 is the ego, 1 + k is track k
     (tracks by token): the order of the spec's tie-breaking rules."""
 
-    index: np.ndarray  # (O,) ascending
+    frame: np.ndarray  # (O,) history frame k of each occupant, ascending
+    index: np.ndarray  # (O,) ascending within a frame
     x: np.ndarray  # box centre
     y: np.ndarray
     yaw: np.ndarray  # relative to the ego yaw at t0
@@ -42,6 +43,13 @@ class Occupants:
 
     def __len__(self) -> int:
         return len(self.index)
+
+    @classmethod
+    def concat(cls, frames: list[Occupants]) -> Occupants:
+        """The occupants of several frames in one table (frame k = position in the list)."""
+        columns = {f.name: np.concatenate([getattr(o, f.name) for o in frames]) for f in fields(cls) if f.name != "frame"}
+        frame = np.repeat(np.arange(len(frames)), [len(o) for o in frames])
+        return cls(frame=frame, **columns)
 
 
 def origin_of(log: SceneLog, frame: int) -> Origin:
@@ -87,7 +95,7 @@ def frame_occupants(log: SceneLog, frame: int, origin: Origin, occupant_track: n
     x, y = to_frame(gx, gy, origin.x, origin.y, origin.yaw)
     vx, vy = rotate(gvx, gvy, -origin.yaw)
     return Occupants(
-        index=np.concatenate([[0], 1 + track]).astype(np.int64), x=x, y=y, yaw=wrap_angle(gyaw - origin.yaw),
+        frame=np.zeros(1 + len(track), dtype=np.int64), index=np.concatenate([[0], 1 + track]).astype(np.int64), x=x, y=y, yaw=wrap_angle(gyaw - origin.yaw),
         length=np.concatenate([[EGO_LENGTH_M], log.box_length[rows]]),
         width=np.concatenate([[EGO_WIDTH_M], log.box_width[rows]]),
         vx=vx, vy=vy, yaw_rate=_yaw_rates(log, frame, track, gyaw),

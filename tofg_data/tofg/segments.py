@@ -24,15 +24,9 @@ class Segments:
     start_y: np.ndarray
     end_x: np.ndarray
     end_y: np.ndarray
+    mid_x: np.ndarray  # chord midpoint
+    mid_y: np.ndarray
     width_m: np.ndarray  # (S,)
-
-    @property
-    def mid_x(self) -> np.ndarray:
-        return (self.start_x + self.end_x) / 2
-
-    @property
-    def mid_y(self) -> np.ndarray:
-        return (self.start_y + self.end_y) / 2
 
     def __len__(self) -> int:
         return len(self.lane)
@@ -62,7 +56,7 @@ def resample(scene_map: SceneMap, segment_length_m: float, default_width_m: floa
     sx, sy, ex, ey = xy[starts, 0], xy[starts, 1], xy[starts + 1, 0], xy[starts + 1, 1]
     width = segment_widths(scene_map.polygon[order][lane], sx, sy, ex, ey, default_width_m)
     return Segments(lane_order=order, lane_start=lane_start, lane=lane, start_x=sx, start_y=sy, end_x=ex, end_y=ey,
-                    width_m=width)
+                    mid_x=(sx + ex) / 2, mid_y=(sy + ey) / 2, width_m=width)
 
 
 def segment_widths(polygons: np.ndarray, sx: np.ndarray, sy: np.ndarray, ex: np.ndarray, ey: np.ndarray,

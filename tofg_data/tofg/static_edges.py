@@ -55,7 +55,8 @@ def successor_pairs(segments: Segments, scene_map: SceneMap) -> tuple[np.ndarray
     return _unique_pairs(src, dst, len(segments))
 
 
-def multi_scale_pairs(src1: np.ndarray, dst1: np.ndarray, size: int, num_scales: int) -> list[tuple[np.ndarray, np.ndarray]]:
+def multi_scale_pairs(src1: np.ndarray, dst1: np.ndarray, size: int,
+                      num_scales: int) -> list[tuple[np.ndarray, np.ndarray]]:
     """succ_n for n = 1..num_scales: every segment reached by some path of exactly n hops."""
     offsets = np.concatenate([[0], np.cumsum(np.bincount(src1, minlength=size))]).astype(np.int64)
     scales = [(src1, dst1)]
@@ -67,7 +68,8 @@ def multi_scale_pairs(src1: np.ndarray, dst1: np.ndarray, size: int, num_scales:
     return scales
 
 
-def lateral_pairs(segments: Segments, scene_map: SceneMap, width_factor: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def lateral_pairs(segments: Segments, scene_map: SceneMap,
+                  width_factor: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(src, dst, type) of left and right edges: from each segment to the nearest segment (midpoint
     to midpoint, ties to the smaller index) of its lane's left / right neighbour lane, kept when
     strictly closer than ``width_factor`` x the source segment's width.
