@@ -67,7 +67,7 @@ def counts(samples: list[dict], frames: int) -> tuple[float, float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--logs", type=int, default=2)
-    parser.add_argument("--duration-s", type=float, default=60.0)
+    parser.add_argument("--duration-s", type=int, default=60)
     parser.add_argument("--samples", type=int, default=40, help="scenarios timed for our builder")
     parser.add_argument("--reference-samples", type=int, default=6, help="of those, timed for the reference too")
     args = parser.parse_args()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 
@@ -359,3 +360,124 @@ def stats(
 
 if __name__ == "__main__":
     app()
+
+
+@app.command()
+def build(
+    scenes: Path = typer.Argument(..., help="Scenes folder written by tofg-data ingest."),
+    scenarios: Path = typer.Argument(..., help="Scenario table with a split column (tofg-data mine, then split)."),
+    out: Path = typer.Option(..., "--out", help="Shard set folder: <split>/shard-*.tofg and manifest.json."),
+    preset_name: str = typer.Option("paper", "--preset", help="TOFG config preset: paper or fast."),
+    config_file: Path | None = typer.Option(None, "--config", help="JSON file of TOFG config fields (overrides --preset)."),
+    splits: str = typer.Option("train,val,test", "--splits", help="Splits to build, comma-separated."),
+    shard_size_mb: float = typer.Option(64.0, "--shard-size-mb", help="Target size of one shard."),
+    storage: str = typer.Option("factorised", "--storage",
+                                help="factorised (static map part once, sparse occupancy; smaller) or materialised; "
+                                     "readers yield the same tensors."),
+    workers: int = typer.Option(1, "--workers", min=1, help="Worker processes (or Ray tasks at once)."),
+    executor: str = typer.Option("local", "--executor", help="local (process pool) or ray."),
+    address: str | None = typer.Option(None, "--address", help="Ray cluster address (default: a local Ray)."),
+) -> None:
+    """Build TOFG shards for the scenarios of the chosen splits.
+
+    Deterministic (the same bytes for any --workers or executor) and resumable: a killed build
+    run again skips the shards it finished. Samples that cannot be built are listed in the
+    manifest with their reason, never dropped silently; the exit code is 1 if there are any.
+    """
+    from tofg_data.build.run import BuildConfig, build_shards
+
+    config = _tofg_config(preset_name, config_file)
+    try:
+        build_config = BuildConfig(tofg=config, splits=tuple(s.strip() for s in splits.split(",") if s.strip()),
+                                   shard_size_mb=shard_size_mb, storage=storage, workers=workers, executor=executor,
+                                   address=address)
+    except ValueError as exc:
+        _error(exc)
+        raise typer.Exit(2) from None
+    progress = Progress(TextColumn("[bold]build[/bold]"), BarColumn(), TaskProgressColumn(), TimeElapsedColumn(),
+                        TextColumn("{task.description}"), console=console)
+    with progress:
+        task = progress.add_task("planning", total=None)
+
+        def shard_done(result) -> None:
+            progress.update(task, advance=1, description=f"{result.file} {'skipped' if result.skipped else 'built'}")
+
+        def step(unit: str, done: int, total: int, stage: str) -> None:
+            progress.update(task, description=f"{unit}: {done}/{total} samples")
+
+        try:
+            summary = build_shards(scenes, scenarios, out, build_config, on_shard_done=shard_done, on_progress=step,
+                                   on_plan=lambda shards: progress.update(task, total=shards, description="shards"))
+        except (ValueError, FileNotFoundError) as exc:
+            progress.stop()
+            _error(exc)
+            raise typer.Exit(2) from None
+    table = Table(title=f"shards -> {out} ({summary.samples_per_shard} samples per shard, {summary.seconds:.1f} s)")
+    for col in ("split", "shards", "built", "skipped", "samples", "failed", "MB", "KB/sample"):
+        table.add_column(col, justify="left" if col == "split" else "right")
+    for split in build_config.splits:
+        rows = [r for r in summary.shards if r.split == split]
+        if not rows:
+            continue
+        samples, size = sum(r.samples for r in rows), sum(r.bytes for r in rows)
+        table.add_row(split, str(len(rows)), str(sum(not r.skipped for r in rows)), str(sum(r.skipped for r in rows)),
+                      f"{samples:,}", str(sum(len(r.failures) for r in rows)), f"{size / 1e6:.1f}",
+                      f"{size / max(samples, 1) / 1e3:.1f}")
+    console.print(table)
+    for r in summary.shards:
+        for f in r.failures:
+            console.print(f"[yellow]not built[/yellow] {escape(f['log'])} @ {f['anchor_token']}: {escape(f['reason'])}")
+    console.print(f"manifest: {summary.manifest}")
+    if summary.failures:
+        raise typer.Exit(1)
+
+
+@app.command()
+def verify(
+    shards: str = typer.Argument(..., help="Shard set: a folder or an fsspec URL (http://..., s3://...)."),
+) -> None:
+    """Check a shard set: the manifest, every shard's size, sha256 and structure, and that every
+    sample decodes. Names each shard (and sample) that is wrong; exit code 1 if any."""
+    from tofg_data.shards.format import ShardFormatError
+    from tofg_data.shards.verify import verify_shards
+
+    try:
+        report = verify_shards(shards)
+    except (ShardFormatError, OSError, ValueError) as exc:
+        _error(exc)
+        raise typer.Exit(1) from None
+    console.print(escape(str(report)))
+    if not report.ok:
+        raise typer.Exit(1)
+
+
+@app.command("inspect")
+def inspect_cmd(
+    shards: str = typer.Argument(..., help="Shard set: a folder or an fsspec URL."),
+    max_samples: int = typer.Option(2000, "--max-samples", min=1, help="Samples decoded per split for the statistics."),
+) -> None:
+    """What a shard set holds: samples per split and kind, nodes and edges per sample, bytes per
+    sample, the config and the sources it was built from."""
+    from tofg_data.build.inspection import inspect_shards
+    from tofg_data.shards.format import ShardFormatError
+
+    try:
+        report = inspect_shards(shards, max_samples=max_samples)
+    except (ShardFormatError, OSError, ValueError) as exc:
+        _error(exc)
+        raise typer.Exit(1) from None
+    m = report.manifest
+    table = Table(title=f"{report.location}")
+    for col in ("split", "shards", "samples", "failed", "KB/sample", "kinds (scanned)", "nodes/frame mean|med|max",
+                "edges mean|med|max"):
+        table.add_column(col, justify="left" if col in ("split", "kinds (scanned)") else "right")
+    for s in report.splits:
+        table.add_row(s.split, str(s.shards), f"{s.samples:,}", str(s.failures), f"{s.bytes / max(s.samples, 1) / 1e3:.1f}",
+                      ", ".join(f"{k} {v}" for k, v in s.kinds.items()) + f" ({s.scanned})",
+                      "{:.0f} | {:.0f} | {}".format(*s.nodes_per_frame), "{:.0f} | {:.0f} | {}".format(*s.edges))
+    console.print(table)
+    for s in report.splits:
+        console.print(f"{s.split} edges per sample: " + ", ".join(f"{k} {v:.0f}" for k, v in s.edge_types.items()))
+    console.print(f"config {m.config_hash[:16]}: {escape(json.dumps(m.config, sort_keys=True))}")
+    console.print(f"code version {m.code_version}, format version {m.format_version}; "
+                  f"{len(m.sources.get('logs', {}))} source logs, scenarios {', '.join(m.sources.get('scenarios', {}))}")

@@ -13,21 +13,25 @@ from tofg_data.scenes.scene_map import SceneMap
 from tofg_data.tofg.build import build_tofg
 from tofg_data.tofg.config import TofgConfig
 from tofg_data.tofg.errors import SampleError
+from tofg_data.tofg.static_cache import cached_static_map
 from tofg_data.tofg.static_map import StaticMap, build_static_map
 
 
 class ScenarioSampler:
     """Build samples for scenario rows (``log``, ``location``, ``anchor_token``, ``kind``)."""
 
-    def __init__(self, scenes: Path, config: TofgConfig) -> None:
+    def __init__(self, scenes: Path, config: TofgConfig, cache_dir: Path | None = None) -> None:
         self.scenes = Path(scenes)
         self.config = config
+        self.cache_dir = cache_dir  # static maps kept on disk between processes (static_cache.py)
         self._maps: dict[str, StaticMap] = {}
         self._log: SceneLog | None = None
 
     def static_map(self, location: str) -> StaticMap:
         if location not in self._maps:
-            self._maps[location] = build_static_map(SceneMap.read(self.scenes, location), self.config)
+            self._maps[location] = (
+                cached_static_map(self.scenes, location, self.config, self.cache_dir) if self.cache_dir
+                else build_static_map(SceneMap.read(self.scenes, location), self.config))
         return self._maps[location]
 
     def scene_log(self, location: str, log: str) -> SceneLog:
