@@ -24,6 +24,11 @@ demo: $(STAMP)
 	$(VENV)/bin/tofg-data mine $(DEMO)/scenes --kind random --out $(DEMO)/random.parquet
 	$(VENV)/bin/tofg-data split $(DEMO)/lane_changes.parquet --ratios 0.7,0.15,0.15 --seed 0
 	$(VENV)/bin/tofg-data split $(DEMO)/random.parquet --ratios 0.7,0.15,0.15 --seed 0
+	$(VENV)/bin/tofg-data build $(DEMO)/scenes $(DEMO)/lane_changes.parquet --out $(DEMO)/shards --preset fast --workers 2
+	$(VENV)/bin/tofg-data verify $(DEMO)/shards
+	$(VENV)/bin/tofg-data inspect $(DEMO)/shards
+	$(VENV)/bin/tofg-data render --scenes $(DEMO)/scenes --scenarios $(DEMO)/lane_changes.parquet --scenario 0 \
+		--preset fast --out $(DEMO)/sample.png
 
 test: $(STAMP)
 	$(PY) -m pytest -q
@@ -34,6 +39,8 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_maps.py
 	$(PY) benchmarks/bench_ingest.py
 	$(PY) benchmarks/bench_mining.py
+	$(PY) benchmarks/bench_tofg.py
+	$(PY) benchmarks/bench_shards.py
 
 clean:
 	rm -rf $(VENV) $(DEMO) .pytest_cache

@@ -56,16 +56,14 @@ def build_tofg(static: StaticMap, log: SceneLog, anchor_frame: int, config: Tofg
 
     occ = Occupants.concat([frame_occupants(log, int(f), origin, occupant_track) for f in frames])
     owner = occupy(rects, occ, t_frames, config.overlap_area_m2)
-    interact: list[tuple[np.ndarray, np.ndarray]] = []
     temporal: list[tuple[np.ndarray, np.ndarray]] = []
     for k, frame in enumerate(frames):
         _frame_features(features[k], owner[k], occ, light_one_hot(log, int(frame), lane_id, is_connector),
                         (log.frame_timestamp_us[frame] - origin.timestamp_us) / 1e6)
-        s, d = interaction_edges(owner[k], occ, mx, my, config.interaction_radius_m)
-        interact.append((s + k * n_nodes, d + k * n_nodes))
         if k > 0:
             s, d = temporal_edges(owner[k - 1], owner[k], occ, mx, my)
             temporal.append((s + (k - 1) * n_nodes, d + k * n_nodes))
+    interact = [interaction_edges(owner, occ, mx, my, config.interaction_radius_m)]
     current = features[-1]
     ego_nodes = (t_frames - 1) * n_nodes + np.flatnonzero(current[:, FEATURE["occupant_is_ego"]] > 0)
 
