@@ -26,7 +26,6 @@ from tofg_data.build.run import BuildConfig, build_shards
 from tofg_data.ingest.run import ingest
 from tofg_data.mining.mine import MineConfig, mine, write_scenarios
 from tofg_data.shards.format import HEADER_SIZE, INDEX_ENTRY_SIZE, check_index, parse_header
-from tofg_data.shards.reader import ShardReader
 from tofg_data.shards.shard_set import ShardSet
 from tofg_data.synth.generate import LOGS_DIR, MAPS_DIR, SynthConfig, generate
 from tofg_data.tofg.config import preset
@@ -40,7 +39,7 @@ def devkit_bytes(sample: dict) -> int:
 
 def decode_rates(root: Path) -> tuple[float, float, float, float, float]:
     """(ours samples/s, ours MB/s, raw zstd MB/s, ours + materialise samples/s, samples) over
-    every shard, decompressed-bytes MB/s; each timed best of 3."""
+    every shard, MB/s of decompressed bytes; each timed best of 3 from the page cache."""
     files = sorted(root.glob("*/shard-*.tofg"))
     blobs = []  # (compressed frame, decompressed size) of every sample
     for path in files:
@@ -66,19 +65,20 @@ def decode_rates(root: Path) -> tuple[float, float, float, float, float]:
         for blob, size in blobs:
             dctx.decompress(blob, max_output_size=size)
 
+    # the training path: a ShardSet verifies each shard's sha256 once, then reads frames unchecked
+    shard_set = ShardSet.open(root, cache_dir=root.parent / f"{root.name}-cache")
+    list(shard_set.samples("train"))  # verification outside the timing
+
     def ours() -> None:
-        for path in files:
-            with ShardReader(path) as reader:
-                for _ in reader:
-                    pass
+        for _ in shard_set.samples("train"):
+            pass
 
     def ours_materialised() -> None:
-        for path in files:
-            with ShardReader(path) as reader:
-                for s in reader:
-                    materialise(s)
+        for s in shard_set.samples("train"):
+            materialise(s)
 
     t_raw, t_ours, t_mat = best(raw), best(ours), best(ours_materialised)
+    shard_set.close()
     n = len(blobs)
     return n / t_ours, raw_bytes / t_ours / 1e6, raw_bytes / t_raw / 1e6, n / t_mat, n
 
@@ -110,7 +110,7 @@ def main() -> None:
                 build_s = time.perf_counter() - t
                 rss = max(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,
                           resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss) / 1024
-                with ShardSet.open(out) as shard_set:
+                with ShardSet.open(out, cache_dir=root / "cache") as shard_set:
                     n = len(shard_set)
                     ours = sum(s.bytes for s in shard_set.manifest.shards) / n
                     devkit = sum(devkit_bytes(materialise(s)) for s in shard_set.samples("train")) / n

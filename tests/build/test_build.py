@@ -53,12 +53,12 @@ def shard_files(root: Path) -> dict[str, bytes]:
             if p.is_file() and BUILD_STATE not in p.relative_to(root).parts}
 
 
-def test_build_writes_every_scenario_once_in_plan_order(built, scenarios) -> None:
+def test_build_writes_every_scenario_once_in_plan_order(built, scenarios, tmp_path) -> None:
     manifest = read_manifest(built)
     table = pl.read_parquet(scenarios)
     assert sum(s.samples for s in manifest.shards) == len(table) and not manifest.failures
     assert len(manifest.shards) > 4 and manifest.splits == ("test", "train", "val")
-    with ShardSet.open(built) as shard_set:
+    with ShardSet.open(built, cache_dir=tmp_path / "cache") as shard_set:
         for split in ("train", "val", "test"):
             tokens = [decode_provenance(s["provenance"])["anchor_token"] for s in shard_set.samples(split)]
             expected = table.filter(pl.col("split") == split).sort(["log", "anchor_timestamp_us"])["anchor_token"]
@@ -85,7 +85,7 @@ def test_ray_gives_the_same_bytes(built, exact_scenes, scenarios, tmp_path) -> N
 def test_materialised_storage_reads_back_the_same_tensors(built, exact_scenes, scenarios, tmp_path) -> None:
     out = tmp_path / "materialised"
     build_shards(exact_scenes, scenarios, out, BuildConfig(tofg=FAST, shard_size_mb=SHARD_MB, storage="materialised"))
-    with ShardSet.open(built) as a, ShardSet.open(out) as b:
+    with ShardSet.open(built, cache_dir=tmp_path / "a") as a, ShardSet.open(out, cache_dir=tmp_path / "b") as b:
         first = list(a.samples("val"))
         second = list(b.samples("val"))
         assert len(first) == len(second) > 0

@@ -41,6 +41,7 @@ ZSTD_LEVELS = range(1, 23)
 _SAMPLE_HEAD = struct.Struct("<II")  # tensor count, reserved (0)
 _TENSOR_HEAD = struct.Struct("<BBBB")  # name length, dtype code, ndim, reserved (0)
 _ZEROS = bytes(8)
+_SHAPES = [struct.Struct(f"<{k}Q") for k in range(9)]  # shape of an ndim-k tensor
 
 # dtype code -> little-endian dtype; codes are part of the format, never renumber them
 DTYPES: dict[int, np.dtype] = {
@@ -129,45 +130,48 @@ def decode_sample(data: bytes | bytearray | memoryview, *, where: str,
         raise fail(f"record claims {count} tensors; at most {MAX_TENSORS}")
     out: dict[str, np.ndarray] = {}
     pos = _SAMPLE_HEAD.size
+    # this loop runs once per tensor of every sample read: plain slices of the bytearray and
+    # cached Structs keep it to a few microseconds per tensor
     for t in range(count):
         if pos + _TENSOR_HEAD.size > n:
             raise fail(f"tensor {t}: record ends at byte {n} inside the tensor head")
-        name_len, code, ndim, reserved = _TENSOR_HEAD.unpack_from(mv, pos)
+        name_len, code, ndim, reserved = _TENSOR_HEAD.unpack_from(buf, pos)
         if not 0 < name_len <= MAX_NAME_LEN:
             raise fail(f"tensor {t}: name length {name_len}; must be 1 to {MAX_NAME_LEN}")
-        if code not in DTYPES:
+        dtype = DTYPES.get(code)
+        if dtype is None:
             raise fail(f"tensor {t}: unknown dtype code {code}")
         if ndim > MAX_NDIM:
             raise fail(f"tensor {t}: ndim {ndim}; at most {MAX_NDIM}")
         if reserved:
             raise fail(f"tensor {t}: reserved byte is {reserved}, not 0")
         name_end = pos + _TENSOR_HEAD.size + name_len
-        shape_at = _align8(name_end)
+        shape_at = (name_end + 7) & ~7
         data_at = shape_at + 8 * ndim
         if data_at > n:
             raise fail(f"tensor {t}: record ends at byte {n} inside the name or shape")
-        raw_name = bytes(mv[pos + _TENSOR_HEAD.size:name_end])
+        raw_name = bytes(buf[pos + _TENSOR_HEAD.size:name_end])
         name = raw_name.decode("latin-1")
         if not _is_name(name):
             raise fail(f"tensor {t}: name {raw_name!r} is not an ASCII identifier")
         if name in out:
             raise fail(f"tensor {t}: name {name!r} appears twice")
-        if mv[name_end:shape_at] != _ZEROS[: shape_at - name_end]:
+        if any(buf[name_end:shape_at]):
             raise fail(f"tensor {t} ({name!r}): padding after the name is not zero")
-        shape = struct.unpack_from(f"<{ndim}Q", mv, shape_at)
-        if any(d > MAX_SAMPLE_BYTES for d in shape):
+        shape = _SHAPES[ndim].unpack_from(buf, shape_at)
+        count_items = math.prod(shape)
+        # a non-empty tensor bounds every dimension by the bytes left; an empty one is checked alone
+        if count_items == 0 and ndim and max(shape) > MAX_SAMPLE_BYTES:
             raise fail(f"tensor {t} ({name!r}): absurd shape {shape}")
-        dtype = DTYPES[code]
-        nbytes = math.prod(shape) * dtype.itemsize
-        end = data_at + nbytes
+        end = data_at + count_items * dtype.itemsize
         if end > n:
-            raise fail(f"tensor {t} ({name!r}): shape {shape} of {dtype.name} needs {nbytes} bytes, "
+            raise fail(f"tensor {t} ({name!r}): shape {shape} of {dtype.name} needs {end - data_at} bytes, "
                        f"only {n - data_at} left in the record")
-        pos = _align8(end)
-        if pos > n or mv[end:pos] != _ZEROS[: pos - end]:
+        pos = (end + 7) & ~7
+        if pos > n or any(buf[end:pos]):
             raise fail(f"tensor {t} ({name!r}): padding after the data is missing or not zero")
-        arr = np.frombuffer(buf, dtype=dtype, count=nbytes // dtype.itemsize, offset=data_at).reshape(shape)
-        if code == 1 and nbytes and arr.view(np.uint8).max() > 1:
+        arr = np.ndarray(shape, dtype, buffer=buf, offset=data_at)
+        if code == 1 and count_items and arr.view(np.uint8).max() > 1:
             raise fail(f"tensor {t} ({name!r}): bool values other than 0 and 1")
         out[name] = arr
     if pos != n:
