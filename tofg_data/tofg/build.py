@@ -21,7 +21,7 @@ from tofg_data.tofg.interaction import interaction_edges
 from tofg_data.tofg.occupancy import NodeRectangles, occupy
 from tofg_data.tofg.occupants import Occupants, Origin, frame_occupants, history_frames, occupant_tracks, origin_of
 from tofg_data.tofg.sample import FEATURE, NODE_FEATURES, EdgeType, encode_provenance
-from tofg_data.tofg.static_map import StaticMap
+from tofg_data.tofg.static_map import Crop, StaticMap
 from tofg_data.tofg.temporal import temporal_edges
 from tofg_data.tofg.traffic_lights import light_one_hot
 
@@ -56,18 +56,19 @@ def build_tofg(static: StaticMap, log: SceneLog, anchor_frame: int, config: Tofg
 
     occ = Occupants.concat([frame_occupants(log, int(f), origin, occupant_track) for f in frames])
     owner = occupy(rects, occ, t_frames, config.overlap_area_m2)
-    temporal: list[tuple[np.ndarray, np.ndarray]] = []
+    temporal_src, temporal_dst = [], []
     for k, frame in enumerate(frames):
         _frame_features(features[k], owner[k], occ, light_one_hot(log, int(frame), lane_id, is_connector),
                         (log.frame_timestamp_us[frame] - origin.timestamp_us) / 1e6)
         if k > 0:
             s, d = temporal_edges(owner[k - 1], owner[k], occ, mx, my)
-            temporal.append((s + (k - 1) * n_nodes, d + k * n_nodes))
-    interact = [interaction_edges(owner, occ, mx, my, config.interaction_radius_m)]
-    current = features[-1]
-    ego_nodes = (t_frames - 1) * n_nodes + np.flatnonzero(current[:, FEATURE["occupant_is_ego"]] > 0)
+            temporal_src.append(s + (k - 1) * n_nodes)
+            temporal_dst.append(d + k * n_nodes)
+    temporal = (np.concatenate(temporal_src), np.concatenate(temporal_dst))
+    interact = interaction_edges(owner, occ, mx, my, config.interaction_radius_m)
+    ego_nodes = (t_frames - 1) * n_nodes + np.flatnonzero(features[-1, :, FEATURE["occupant_is_ego"]] > 0)
 
-    edge_index, edge_type = _assemble_edges(crop.src, crop.dst, crop.type, n_nodes, t_frames, interact, temporal)
+    edge_index, edge_type = _assemble_edges(crop, n_nodes, t_frames, interact, temporal)
     history, valid = agent_histories(log, frames, origin, occupant_track, config)
     sample = {
         "node_features": features.reshape(t_frames * n_nodes, len(NODE_FEATURES)).astype(np.float32),
@@ -95,7 +96,9 @@ def future_targets(log: SceneLog, origin: Origin, config: TofgConfig) -> np.ndar
     return np.stack([lx, ly, wrap_angle(yaw - origin.yaw)], axis=1).astype(np.float32)
 
 
-def _frame_features(out: np.ndarray, owner: np.ndarray, occ, lights: np.ndarray, time_s: float) -> None:
+def _frame_features(out: np.ndarray, owner: np.ndarray, occ: Occupants, lights: np.ndarray,
+                    time_s: float) -> None:
+    """One frame's occupancy, flow, ego flag, lights and time columns (static ones are set already)."""
     held = owner >= 0
     o = owner[held]
     out[held, FEATURE["occupied"]] = 1.0
@@ -108,20 +111,18 @@ def _frame_features(out: np.ndarray, owner: np.ndarray, occ, lights: np.ndarray,
     out[:, FEATURE["time_s"]] = time_s
 
 
-def _assemble_edges(src: np.ndarray, dst: np.ndarray, etype: np.ndarray, n_nodes: int, t_frames: int,
-                    interact: list, temporal: list) -> tuple[np.ndarray, np.ndarray]:
-    """All edges sorted by (type, src, dst): static ones repeated per frame, then the dynamic."""
+def _assemble_edges(crop: Crop, n_nodes: int, t_frames: int, interact: tuple[np.ndarray, np.ndarray],
+                    temporal: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """All edges sorted by (type, src, dst): the map's repeated in every frame, then the dynamic."""
     offsets = np.arange(t_frames, dtype=np.int64) * n_nodes
     parts_src, parts_dst, parts_type = [], [], []
-    bounds = np.searchsorted(etype, np.arange(EdgeType.INTERACT + 1))
-    for t in range(EdgeType.INTERACT):  # static types, each already sorted by (src, dst) in a frame
-        s, d = src[bounds[t]:bounds[t + 1]], dst[bounds[t]:bounds[t + 1]]
+    bounds = np.searchsorted(crop.type, np.arange(EdgeType.INTERACT + 1))
+    for t in range(EdgeType.INTERACT):  # map edge types, each already sorted by (src, dst) in a frame
+        s, d = crop.src[bounds[t]:bounds[t + 1]], crop.dst[bounds[t]:bounds[t + 1]]
         parts_src.append((s[None, :] + offsets[:, None]).ravel())
         parts_dst.append((d[None, :] + offsets[:, None]).ravel())
         parts_type.append(np.full(len(s) * t_frames, t, dtype=np.uint8))
-    for t, pairs in ((EdgeType.INTERACT, interact), (EdgeType.TEMPORAL, temporal)):
-        s = np.concatenate([p[0] for p in pairs]) if pairs else np.zeros(0, dtype=np.int64)
-        d = np.concatenate([p[1] for p in pairs]) if pairs else np.zeros(0, dtype=np.int64)
+    for t, (s, d) in ((EdgeType.INTERACT, interact), (EdgeType.TEMPORAL, temporal)):
         order = np.lexsort((d, s))
         parts_src.append(s[order])
         parts_dst.append(d[order])
