@@ -104,6 +104,7 @@ def main() -> None:
         print("\nscaling (our builder, paper preset otherwise):\n")
         print("| map radius m | segment m | nodes / frame | edges | ms/sample | us per node-frame |")
         print("|---|---|---|---|---|---|")
+        fit_nodes, fit_ms = [], []
         for radius, segment in [(25, 0.3), (50, 0.3), (100, 0.3), (50, 0.6), (50, 1.0)]:
             config = replace(TofgConfig(), map_radius_m=float(radius), segment_length_m=segment)
             sampler = ScenarioSampler(root / "scenes", config)
@@ -113,6 +114,12 @@ def main() -> None:
             nodes, edges = counts(samples, config.history_frames)
             print(f"| {radius} | {segment} | {nodes:.0f} | {edges:.0f} | {ms * 1e3:.1f} | "
                   f"{ms * 1e6 / (nodes * config.history_frames):.2f} |")
+            fit_nodes.append(nodes)
+            fit_ms.append(ms * 1e3)
+        slope, intercept = np.polyfit(fit_nodes, fit_ms, 1)
+        residual = np.max(np.abs(np.polyval([slope, intercept], fit_nodes) - fit_ms))
+        print(f"\nlinear fit: ms/sample = {intercept:.1f} + {slope * 1e3:.2f} x (nodes per frame / 1000); "
+              f"largest residual {residual:.1f} ms")
 
 
 if __name__ == "__main__":
