@@ -29,6 +29,11 @@ def raw_scan(db: Path) -> int:
     rows = 0
     with adbc_sqlite.connect(f"file:{db}?mode=ro") as con, con.cursor() as cur:
         for table in SOURCE_TABLES:
+            cur.execute(f"SELECT count(*) FROM {table}")
+            (count,) = cur.fetchone()
+            # one batch, as LogDB reads: ADBC infers a column's type from its first batch, and a
+            # column that starts with NULLs would otherwise fail on its first blob
+            cur.adbc_statement.set_options(**{"adbc.sqlite.query.batch_rows": str(max(count, 1))})
             cur.execute(f"SELECT * FROM {table}")
             rows += cur.fetch_arrow_table().num_rows
     return rows

@@ -87,6 +87,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--logs", type=int, default=4)
     parser.add_argument("--duration-s", type=int, default=60)
+    parser.add_argument("--shard-size-mb", type=float, default=1.0,
+                        help="small, so that a small world still gives the 2 workers several shards each")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
@@ -106,7 +108,8 @@ def main() -> None:
                 out = root / f"shards-{name}-{storage}"
                 t = time.perf_counter()
                 build_shards(root / "scenes", root / "scenarios.parquet", out,
-                             BuildConfig(tofg=preset(name), storage=storage, workers=2))
+                             BuildConfig(tofg=preset(name), storage=storage, workers=2,
+                                         shard_size_mb=args.shard_size_mb))
                 build_s = time.perf_counter() - t
                 rss = max(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,
                           resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss) / 1024
