@@ -21,13 +21,12 @@ from pathlib import Path
 
 import polars as pl
 import zstandard
+from bench_world import random_anchor_world
 
 from tofg_data.build.run import BuildConfig, build_shards
-from tofg_data.ingest.run import ingest
-from tofg_data.mining.mine import MineConfig, mine, write_scenarios
+from tofg_data.mining.mine import write_scenarios
 from tofg_data.shards.format import HEADER_SIZE, INDEX_ENTRY_SIZE, check_index, parse_header
 from tofg_data.shards.shard_set import ShardSet
-from tofg_data.synth.generate import LOGS_DIR, MAPS_DIR, SynthConfig, generate
 from tofg_data.tofg.config import preset
 from tofg_data.tofg.factorised import materialise
 
@@ -92,10 +91,7 @@ def main() -> None:
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
-        generate(root / "world", SynthConfig(logs=args.logs, duration_s=args.duration_s, seed=5,
-                                             locations=("us-nv-las-vegas-strip", "sg-one-north")))
-        ingest([root / "world" / LOGS_DIR], root / "world" / MAPS_DIR, root / "scenes")
-        table = mine(root / "scenes", MineConfig(kind="random", spacing_s=1.0, seed=0)).scenarios
+        scenes, table = random_anchor_world(root, args.logs, args.duration_s, seed=5)
         table = table.with_columns(pl.lit("train").alias("split"))
         write_scenarios(table, root / "scenarios.parquet")
         print(f"{len(table)} scenarios from {args.logs} x {args.duration_s} s logs\n")
@@ -107,7 +103,7 @@ def main() -> None:
             for storage in ("factorised", "materialised"):
                 out = root / f"shards-{name}-{storage}"
                 t = time.perf_counter()
-                build_shards(root / "scenes", root / "scenarios.parquet", out,
+                build_shards(scenes, root / "scenarios.parquet", out,
                              BuildConfig(tofg=preset(name), storage=storage, workers=2,
                                          shard_size_mb=args.shard_size_mb))
                 build_s = time.perf_counter() - t

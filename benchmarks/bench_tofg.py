@@ -14,24 +14,19 @@ whole-map work too).
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from bench_world import random_anchor_world
+from reference_tofg import reference_build
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from reference_tofg import reference_build  # noqa: E402
-
-from tofg_data.ingest.run import ingest  # noqa: E402
-from tofg_data.mining.mine import MineConfig, mine  # noqa: E402
-from tofg_data.scenes.scene_map import SceneMap  # noqa: E402
-from tofg_data.synth.generate import LOGS_DIR, MAPS_DIR, SynthConfig, generate  # noqa: E402
-from tofg_data.tofg.build import build_tofg  # noqa: E402
-from tofg_data.tofg.config import PRESETS, TofgConfig  # noqa: E402
-from tofg_data.tofg.scenario_samples import ScenarioSampler  # noqa: E402
+from tofg_data.scenes.scene_map import SceneMap
+from tofg_data.tofg.build import build_tofg
+from tofg_data.tofg.config import PRESETS, TofgConfig
+from tofg_data.tofg.scenario_samples import ScenarioSampler
 
 
 def timed_builds(sampler: ScenarioSampler, rows: list[dict], reference: bool) -> tuple[float, list[dict]]:
@@ -74,10 +69,7 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
-        generate(root / "world", SynthConfig(logs=args.logs, duration_s=args.duration_s, seed=11,
-                                             locations=("us-nv-las-vegas-strip", "sg-one-north")))
-        ingest([root / "world" / LOGS_DIR], root / "world" / MAPS_DIR, root / "scenes")
-        scenarios = mine(root / "scenes", MineConfig(kind="random", spacing_s=1.0, seed=0)).scenarios
+        scenes, scenarios = random_anchor_world(root, args.logs, args.duration_s, seed=11)
         rows = scenarios.sample(n=min(args.samples, len(scenarios)), seed=0).sort(["log", "anchor_timestamp_us"]) \
             .to_dicts()
         ref_rows = rows[:: max(1, len(rows) // args.reference_samples)][: args.reference_samples]
@@ -89,7 +81,7 @@ def main() -> None:
         print("|---|---|---|---|---|---|---|---|")
         for name in ("paper", "fast"):
             config = PRESETS[name]
-            sampler = ScenarioSampler(root / "scenes", config)
+            sampler = ScenarioSampler(scenes, config)
             t = time.perf_counter()
             for location in sorted({r["location"] for r in rows}):
                 sampler.static_map(location)
@@ -107,7 +99,7 @@ def main() -> None:
         fit_nodes, fit_ms = [], []
         for radius, segment in [(25, 0.3), (50, 0.3), (100, 0.3), (50, 0.6), (50, 1.0)]:
             config = replace(TofgConfig(), map_radius_m=float(radius), segment_length_m=segment)
-            sampler = ScenarioSampler(root / "scenes", config)
+            sampler = ScenarioSampler(scenes, config)
             for location in sorted({r["location"] for r in rows}):
                 sampler.static_map(location)
             ms, samples = timed_builds(sampler, rows, reference=False)
