@@ -29,6 +29,12 @@ demo: $(STAMP)
 	$(VENV)/bin/tofg-data inspect $(DEMO)/shards
 	$(VENV)/bin/tofg-data render --scenes $(DEMO)/scenes --scenarios $(DEMO)/lane_changes.parquet --scenario 0 \
 		--preset fast --out $(DEMO)/sample.png
+	# a brief TOFG-GAT run on the fast shards (the paper's protocol but 3 epochs at lr 1e-3); they hold
+	# no test split, so the evaluation table is of val
+	$(VENV)/bin/tofg-model train --shards $(DEMO)/shards --model tofg-gat --out $(DEMO)/runs/fast --epochs 3 \
+		--lr 1e-3 --cache-dir $(DEMO)/cache
+	$(VENV)/bin/tofg-model evaluate --shards $(DEMO)/shards --checkpoint $(DEMO)/runs/fast/best.pt --split val \
+		--cache-dir $(DEMO)/cache
 
 test: $(STAMP)
 	$(PY) -m pytest -q

@@ -1,0 +1,218 @@
+"""TOFG-GAT: shapes, gradients to every parameter, invariance to the node order within a sample, no
+leakage across the samples of a batch, the optimised graph layer against the direct formula (and
+its recomputing backward against autograd), the segment softmax, parameter counts, configs, and a
+handful of real samples overfit. Real samples: fast-preset TOFGs of the ``exact_scenes`` world;
+tiny widths keep it quick."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from tofg_data.mining.mine import MineConfig, mine
+from tofg_data.tofg.config import preset
+from tofg_data.tofg.sample import EdgeType
+from tofg_data.tofg.scenario_samples import ScenarioSampler
+from tofg_model.data.batch import TofgBatch, collate
+from tofg_model.loss import imitation_loss
+from tofg_model.models import MODELS, build_model, count_parameters
+from tofg_model.models.graph_layer import TofgGraphLayer, _EdgePhiSum, segment_softmax
+from tofg_model.models.tofg_gat import PAPER_542K, TofgGat, TofgGatConfig, parameter_breakdown
+
+TINY = {"hidden": 16, "heads": 2, "embed_hidden": 16, "decoder_hidden": 16}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="module")
+def samples(exact_scenes) -> list[dict[str, np.ndarray]]:
+    """Four fast-preset samples spread over both logs (both cities)."""
+    rows = mine(exact_scenes, MineConfig(kind="random")).scenarios.sort(["log", "anchor_timestamp_us"]).to_dicts()
+    sampler = ScenarioSampler(exact_scenes, preset("fast"))
+    return [sampler.build(rows[i]) for i in (0, len(rows) // 3, len(rows) // 2, len(rows) - 5)]
+
+
+def tiny_model(seed: int = 0, dtype: torch.dtype = torch.float64, **overrides: object) -> TofgGat:
+    torch.manual_seed(seed)
+    return TofgGat(TofgGatConfig(**{**TINY, **overrides})).to(dtype)
+
+
+def as_dtype(batch: TofgBatch, dtype: torch.dtype = torch.float64) -> TofgBatch:
+    return replace(batch, x=batch.x.to(dtype), target=batch.target.to(dtype))
+
+
+def permuted(sample: dict[str, np.ndarray], seed: int) -> dict[str, np.ndarray]:
+    """The same sample with its nodes renumbered by a random permutation (edges and ego nodes follow)."""
+    order = np.random.default_rng(seed).permutation(len(sample["node_features"]))  # new node k = old order[k]
+    new_index = np.empty_like(order)
+    new_index[order] = np.arange(len(order))
+    out = dict(sample)
+    out["node_features"] = sample["node_features"][order]
+    out["edge_index"] = new_index[sample["edge_index"]].astype(np.int32)
+    out["ego_nodes"] = np.sort(new_index[sample["ego_nodes"]]).astype(np.int32)
+    return out
+
+
+def test_output_shape_and_ranges(samples):
+    batch = collate(samples[:3])
+    model = tiny_model(dtype=torch.float32)
+    pred, weights = model.attend(batch)
+    assert pred.shape == (3, 12, 3) and pred.dtype == torch.float32
+    assert torch.isfinite(pred).all()
+    assert (pred[..., 2] >= -math.pi).all() and (pred[..., 2] < math.pi).all()
+    assert weights.shape == (batch.x.shape[0], 2)
+    # each head's weights sum to 1 over each sample's own nodes
+    per_sample = torch.zeros(3, 2, dtype=weights.dtype).index_add(0, batch.batch, weights)
+    torch.testing.assert_close(per_sample, torch.ones(3, 2), rtol=0, atol=1e-5)
+    assert torch.equal(model(batch), pred)
+
+
+def test_registry_builds_tofg_gat_from_config_dicts():
+    assert "tofg-gat" in MODELS
+    model = build_model("tofg-gat", TINY)
+    assert isinstance(model, TofgGat) and model.config == TofgGatConfig(**TINY)
+    assert build_model("tofg-gat").config == TofgGatConfig()
+    assert TofgGatConfig.from_dict(PAPER_542K.to_dict()) == PAPER_542K
+    with pytest.raises(ValueError, match="unknown model"):
+        build_model("gat")
+    with pytest.raises(ValueError, match="unknown TOFG-GAT config keys: widht"):
+        build_model("tofg-gat", {"widht": 3})
+    with pytest.raises(ValueError, match="not divisible"):
+        TofgGatConfig(hidden=30, heads=4)
+    with pytest.raises(ValueError, match="graph_impl"):
+        TofgGatConfig(graph_impl="fast")
+
+
+def test_parameter_counts_of_the_default_and_the_542k_configuration():
+    """The arithmetic of tofg_model/models/README.md."""
+    embed = 16 * 128 + 128 + 3 * (128 * 128 + 128)
+    layer = (256 * 128 + 128) + 2 * 128 + (128 * 128 + 128)
+    attention = 4 * (128 * 128 + 128)
+    decoder = 2 * (128 * 128 + 128) + 128 * 36 + 36
+    default = parameter_breakdown(TofgGat())
+    assert default == {"embed": embed, "graph": 4 * layer, "no_ego_query": 128, "attention": attention,
+                       "decoder": decoder, "total": 354_212}
+    wide = parameter_breakdown(TofgGat(PAPER_542K))
+    assert wide["embed"] == 16 * 256 + 256 + 2 * (256 * 256 + 256) + 256 * 128 + 128 == 168_832
+    assert wide["decoder"] == 128 * 256 + 256 + 256 * 256 + 256 + 256 * 36 + 36 == 108_068
+    assert wide["total"] == count_parameters(TofgGat(PAPER_542K)) == 541_732
+    assert round(wide["total"], -3) == 542_000
+    with_types = count_parameters(TofgGat(TofgGatConfig(edge_types=True)))
+    assert with_types - default["total"] == 4 * len(EdgeType) * 128
+
+
+def test_every_parameter_receives_a_gradient(samples):
+    """Edge-type vectors on, and one sample without ego nodes, so the no-ego query is used too."""
+    no_ego = dict(samples[1], ego_nodes=np.zeros(0, dtype=np.int32))
+    batch = as_dtype(collate([samples[0], no_ego, samples[2]]))
+    model = tiny_model(edge_types=True)
+    imitation_loss(model(batch), batch.target).backward()
+    for name, p in model.named_parameters():
+        assert p.grad is not None, name
+        assert torch.isfinite(p.grad).all(), name
+        assert p.grad.abs().sum() > 0, name
+
+
+def test_node_order_within_a_sample_does_not_change_the_output(samples):
+    model = tiny_model(edge_types=True)
+    base = model(as_dtype(collate(samples[:2])))
+    shuffled = model(as_dtype(collate([permuted(samples[0], 1), permuted(samples[1], 2)])))
+    torch.testing.assert_close(shuffled, base, rtol=0, atol=1e-10)
+
+
+def test_a_batch_equals_its_samples_run_alone(samples):
+    model = tiny_model()
+    together = model(as_dtype(collate(samples[:2])))
+    alone = torch.cat([model(as_dtype(collate([s]))) for s in samples[:2]])
+    torch.testing.assert_close(together, alone, rtol=0, atol=1e-10)
+    # and changing one sample's nodes leaves the other's prediction exactly as it was
+    other = dict(samples[1], node_features=samples[1]["node_features"] * 2)
+    assert torch.equal(model(as_dtype(collate([samples[0], other])))[0], together[0])
+
+
+@pytest.mark.parametrize("edge_types", [False, True])
+def test_optimised_graph_layer_equals_the_direct_formula(samples, edge_types):
+    """Whole model, one state dict, three ways: outputs and every parameter's gradient agree."""
+    batch = as_dtype(collate(samples[:2]))
+    results = {}
+    for impl, recompute in (("direct", False), ("optimised", False), ("optimised", True)):
+        model = tiny_model(edge_types=edge_types, graph_impl=impl, recompute_edges=recompute, edge_chunk=5000)
+        pred = model(batch)
+        imitation_loss(pred, batch.target).backward()
+        results[impl, recompute] = pred, {n: p.grad for n, p in model.named_parameters()}
+    reference_pred, reference_grads = results["direct", False]
+    for key in (("optimised", False), ("optimised", True)):
+        pred, grads = results[key]
+        torch.testing.assert_close(pred, reference_pred, rtol=0, atol=1e-9)
+        for name, grad in grads.items():
+            torch.testing.assert_close(grad, reference_grads[name], rtol=1e-9, atol=1e-9, msg=name)
+
+
+def test_graph_layer_by_hand():
+    """Two nodes, one edge 0 -> 1, D = 2, identity-ish weights: the formula evaluated by hand."""
+    for impl in ("direct", "optimised"):
+        layer = TofgGraphLayer(2, len(EdgeType), impl=impl).double()
+        with torch.no_grad():
+            layer.w1.weight.copy_(torch.tensor([[1.0, 0, 0, 0], [0, 0, 0, 1.0]]))  # z = (h_i[0], h_j[1])
+            layer.w1.bias.zero_()
+            layer.w2.weight.copy_(torch.eye(2) * 3)
+            layer.w2.bias.fill_(0.5)
+        h = torch.tensor([[1.0, 4.0], [2.0, -1.0]], dtype=torch.float64)
+        out = layer(h, torch.tensor([[0], [1]]), torch.tensor([0]))
+        # z at node 1 = (2, 4): LayerNorm -> (-1, 1) (eps aside), ReLU -> (0, 1), W2 -> (0, 3), + bias once
+        ln = 1 / math.sqrt(1 + 1e-5)
+        expected = torch.tensor([[1.0, 4.0], [2.0 + 0.5, -1.0 + 3 * ln + 0.5]], dtype=torch.float64)
+        torch.testing.assert_close(out, expected, rtol=0, atol=1e-12)
+
+
+def test_recomputing_edge_function_passes_gradcheck():
+    torch.manual_seed(0)
+    n, e, d = 6, 15, 4
+    a = torch.randn(n, d, dtype=torch.float64, requires_grad=True)
+    c = torch.randn(n, d, dtype=torch.float64, requires_grad=True)
+    table = torch.randn(3, d, dtype=torch.float64, requires_grad=True)
+    weight = torch.randn(d, dtype=torch.float64, requires_grad=True)
+    bias = torch.randn(d, dtype=torch.float64, requires_grad=True)
+    src, dst, kinds = torch.randint(0, n, (e,)), torch.randint(0, n, (e,)), torch.randint(0, 3, (e,))
+
+    def edge_sum(a, c, table, weight, bias):
+        return _EdgePhiSum.apply(a, c, table, src, dst, kinds, weight, bias, 1e-5, 4)  # 4 chunks
+
+    assert torch.autograd.gradcheck(edge_sum, (a, c, table, weight, bias))
+
+
+def test_segment_softmax_against_dense_softmax_per_segment():
+    logits = torch.tensor([[1.0, 1000.0], [2.0, -1000.0], [0.5, 3.0], [-4.0, 999.0], [7.0, 0.0]])
+    segment = torch.tensor([0, 1, 0, 0, 1])
+    out = segment_softmax(logits, segment, 3)  # segment 2 has no rows
+    expected = torch.empty_like(logits)
+    for s in (0, 1):
+        rows = segment == s
+        expected[rows] = torch.softmax(logits[rows], dim=0)
+    torch.testing.assert_close(out, expected, rtol=0, atol=1e-7)
+    assert torch.isfinite(out).all()
+
+
+def test_a_handful_of_samples_is_overfit(samples):
+    """Three real samples (one of them turning), 100 Adam steps: the loss falls more than 10x."""
+    batch = collate(samples[1:])
+    model = tiny_model(seed=1, dtype=torch.float32)
+    optimiser = torch.optim.Adam(model.parameters(), lr=3e-3)
+    losses = []
+    for _ in range(100):
+        loss = imitation_loss(model(batch), batch.target)
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+        losses.append(loss.item())
+    assert losses[-1] < losses[0] / 10, (losses[0], losses[-1])

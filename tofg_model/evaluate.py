@@ -1,0 +1,111 @@
+"""Evaluation: the imitation loss and the paper's ADE / FDE (m) and AHE / FHE (rad) of a model over
+a whole split, every sample once, summed over DDP ranks; ``evaluate_checkpoint`` for a saved run
+(refusing shards of another TOFG config) writing ``<checkpoint dir>/eval-<split>.json``."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+from rich.table import Table
+from torch import nn
+from torch.utils.data import DataLoader
+
+from tofg_data.atomic_files import write_text_atomic
+from tofg_data.shards.shard_set import ShardSet
+from tofg_model.checkpoint import check_shards, load_checkpoint, model_from_checkpoint
+from tofg_model.data import ShardBatches, make_loader
+from tofg_model.distributed import Dist, start, stop
+from tofg_model.loss import imitation_loss
+from tofg_model.metrics import METRICS, MetricTotals, trajectory_errors
+
+UNITS = {"ade": "m", "fde": "m", "ahe": "rad", "fhe": "rad"}
+
+
+@dataclass(frozen=True)
+class EvalResult:
+    """Means over ``samples`` samples: ``loss`` (the training loss), ``ade``, ``fde``, ``ahe``, ``fhe``."""
+
+    split: str
+    samples: int
+    loss: float
+    ade: float
+    fde: float
+    ahe: float
+    fhe: float
+
+    def to_dict(self) -> dict[str, float | int | str]:
+        return asdict(self)
+
+
+def run_evaluation(model: nn.Module, loader: DataLoader, dist: Dist, split: str,
+                   heading_weight: float = 1.0) -> EvalResult:
+    """Evaluate ``model`` (not DDP-wrapped) on this rank's batches of ``loader``; every rank gets the
+    totals over all ranks (each rank must call it)."""
+    model.eval()
+    totals, loss_sum = MetricTotals(), torch.zeros(1, dtype=torch.float64)
+    with torch.inference_mode():
+        for batch in loader:
+            batch = batch.to(dist.device)
+            pred = model(batch)
+            loss_sum += imitation_loss(pred, batch.target, heading_weight).double().cpu() * batch.num_samples
+            totals.add(trajectory_errors(pred, batch.target))
+    reduced = dist.sum(torch.cat([totals.state(), loss_sum]))
+    totals = MetricTotals.from_state(reduced[:-1])
+    samples = totals.count
+    loss = reduced[-1].item() / samples if samples else float("nan")
+    return EvalResult(split=split, samples=samples, loss=loss, **totals.means())
+
+
+def evaluate_checkpoint(checkpoint_path: Path, shards: str | Path, split: str = "test", *, device: str = "auto",
+                        batch_size: int | None = None, workers: int = 0, cache_dir: Path | None = None,
+                        dist: Dist | None = None) -> EvalResult:
+    """Evaluate a saved checkpoint on ``split`` of ``shards`` and write the result (plus what was
+    evaluated) to ``<checkpoint dir>/eval-<split>.json``. Refuses, naming the differing fields,
+    shards built with another TOFG config. ``batch_size`` defaults to the training one. Under
+    ``torchrun`` pass the run's ``dist`` (every rank calls it; rank 0 writes)."""
+    own = dist is None
+    dist = start(device) if own else dist
+    try:
+        checkpoint = load_checkpoint(checkpoint_path)
+        with ShardSet.open(shards, cache_dir=cache_dir) as shard_set:
+            check_shards(checkpoint, shard_set.location, shard_set.manifest)
+            require_samples(shard_set, split)
+            train_config = checkpoint["train_config"]
+            model = model_from_checkpoint(checkpoint).to(dist.device)
+            data = ShardBatches(shard_set, split, batch_size=batch_size or train_config["batch_size"],
+                                shuffle=False, rank=dist.rank, world_size=dist.world_size, num_workers=workers)
+            result = run_evaluation(model, make_loader(data, pin_memory=dist.device.type == "cuda"), dist, split,
+                                    train_config["heading_weight"])
+        if dist.is_main:
+            record = {**result.to_dict(), "checkpoint": str(checkpoint_path), "shards": shard_set.location,
+                      "model": checkpoint["model"]["name"], "epoch": checkpoint["progress"]["epoch"],
+                      "config_hash": shard_set.manifest.config_hash}
+            write_text_atomic(Path(checkpoint_path).parent / f"eval-{split}.json",
+                              json.dumps(record, indent=2, sort_keys=True) + "\n")
+        return result
+    finally:
+        if own:
+            stop(dist)
+
+
+def require_samples(shard_set: ShardSet, split: str) -> None:
+    """Refuse a split that is missing or holds no sample (its means would be NaN)."""
+    if split not in shard_set.splits or shard_set.__len__(split) == 0:
+        raise ValueError(f"{shard_set.location} has no samples in a {split!r} split (splits: "
+                         f"{', '.join(shard_set.splits)})")
+
+
+def metrics_table(result: EvalResult, title: str) -> Table:
+    """A table of the four metrics, the loss and the sample count."""
+    table = Table(title=title, min_width=len(title))
+    table.add_column("metric")
+    table.add_column("value", justify="right")
+    table.add_column("unit")
+    for name in METRICS:
+        table.add_row(name.upper(), f"{getattr(result, name):.4f}", UNITS[name])
+    table.add_row("loss", f"{result.loss:.4f}", "")
+    table.add_row("samples", str(result.samples), "")
+    return table

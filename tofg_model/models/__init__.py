@@ -1,0 +1,58 @@
+"""Model registry: ``build_model(name, config)`` for every model trained and evaluated by name.
+
+Each model has ``.config`` (a frozen dataclass with ``to_dict()`` / ``from_dict()``) and
+``forward(batch: TofgBatch) -> Tensor (B, 12, 3)``: x, y, yaw (rad, relative to the ego heading at
+t0) in the ego frame."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from torch import nn
+
+
+def _tofg_gat(config: dict | None) -> nn.Module:
+    # imported here so that ``python -m tofg_model.models.tofg_gat`` does not import itself twice
+    from tofg_model.models.tofg_gat import TofgGat, TofgGatConfig
+
+    return TofgGat(TofgGatConfig.from_dict(config or {}))
+
+
+def _hivt(config: dict | None) -> nn.Module:
+    from tofg_model.models.hivt import Hivt, HivtConfig
+
+    return Hivt(HivtConfig.from_dict(config or {}))
+
+
+def _mmtransformer(config: dict | None) -> nn.Module:
+    from tofg_model.models.mmtransformer import MmTransformer, MmTransformerConfig
+
+    return MmTransformer(MmTransformerConfig.from_dict(config or {}))
+
+
+def _lanegcn(name: str) -> Callable[[dict | None], nn.Module]:
+    def build(config: dict | None) -> nn.Module:
+        from tofg_model.models.lanegcn import BUILDERS
+
+        return BUILDERS[name](config)
+
+    return build
+
+
+MODELS: dict[str, Callable[[dict | None], nn.Module]] = {
+    "tofg-gat": _tofg_gat, "lanegcn": _lanegcn("lanegcn"), "lanegcn-a2a-first": _lanegcn("lanegcn-a2a-first"),
+    "hivt": _hivt, "mmtransformer": _mmtransformer,
+}
+
+
+def build_model(name: str, config: dict | None = None) -> nn.Module:
+    """The model registered as ``name``, built from a config dict (its ``config.to_dict()``; missing
+    keys take the defaults, unknown keys are refused)."""
+    if name not in MODELS:
+        raise ValueError(f"unknown model {name!r}; choose one of {', '.join(sorted(MODELS))}")
+    return MODELS[name](config)
+
+
+def count_parameters(model: nn.Module) -> int:
+    """Trainable parameters of ``model``."""
+    return sum(p.numel() for p in model.parameters() if p.requires_grad)

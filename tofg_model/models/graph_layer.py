@@ -1,0 +1,149 @@
+"""The TOFG graph layer of the paper (eq. 1), ``h'_i = h_i + sum_j phi([h_i || h_j] W1) W2`` with
+phi = LayerNorm + ReLU, in two forms that compute the same function:
+
+- ``direct``: the formula as written, per edge: concatenate, matmul W1, phi, matmul W2, sum into i.
+  O(D^2) work and O(D) memory saved for backward per edge. The reference the tests compare against.
+- ``optimised`` (default): ``[h_i || h_j] W1 = h_i W1a + h_j W1b`` is computed as two per-node
+  products gathered per edge, and W2 is applied after aggregation, on nodes
+  (``sum_j phi(z_ij) W2 = (sum_j phi(z_ij)) W2``). Both rewrites are exact; what is left per edge is a
+  gather-add and the LayerNorm + ReLU of a D-vector, O(D). With ``recompute_edges`` (the model's
+  default) that per-edge part runs in chunks of edges inside one autograd function that keeps
+  only node-sized tensors and recomputes each chunk in backward: memory O(N D + chunk D) instead
+  of O(E D). Without it, plain autograd over all edges keeps two (E, D) tensors per layer.
+
+Edges are directed, ``edge_index[0]`` = src = j, ``edge_index[1]`` = dst = i (messages flow into dst).
+Aggregation is ``index_add_`` (deterministic on CPU). Also here: ``segment_softmax``, the softmax
+over groups of rows used by the model's cross-attention.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+GRAPH_IMPLS = ("optimised", "direct")
+
+
+def segment_softmax(logits: Tensor, segment: Tensor, num_segments: int) -> Tensor:
+    """Softmax of ``logits`` (R, H) over the rows sharing a ``segment`` id (R,), per column.
+
+    Shifted by the per-segment maximum (``scatter_reduce`` amax) for stability; the sums are
+    ``index_add``. No dense (segments x rows) mask is formed."""
+    columns = logits.shape[1]
+    index = segment[:, None].expand(-1, columns)
+    # the shift cancels in the ratio, so it needs no gradient
+    peak = logits.new_full((num_segments, columns), float("-inf")).scatter_reduce(0, index, logits.detach(), "amax")
+    weights = torch.exp(logits - peak[segment])
+    total = logits.new_zeros((num_segments, columns)).index_add(0, segment, weights)
+    return weights / total[segment]
+
+
+def _pre_activation(a: Tensor, c: Tensor, type_table: Tensor | None, src: Tensor, dst: Tensor,
+                    edge_type: Tensor) -> Tensor:
+    """``z_ij = h_i W1a + b1 + h_j W1b (+ t_type)`` for a run of edges, from the per-node products."""
+    z = a.index_select(0, dst) + c.index_select(0, src)
+    if type_table is not None:
+        z = z + type_table.index_select(0, edge_type)
+    return z
+
+
+class _EdgePhiSum(torch.autograd.Function):
+    """``s_i = sum_{j -> i} relu(layer_norm(a_i + c_j (+ t_type)))`` chunk by chunk of edges.
+
+    Backward recomputes each chunk's pre-activation and LayerNorm rather than keeping two (E, D)
+    activations per layer: at the paper preset a batch of 16 has ~2.9 M edges, ~12 GB for four
+    layers of D = 128."""
+
+    @staticmethod
+    def forward(ctx, a: Tensor, c: Tensor, type_table: Tensor | None, src: Tensor, dst: Tensor, edge_type: Tensor,
+                weight: Tensor, bias: Tensor, eps: float, chunk: int) -> Tensor:
+        out = torch.zeros_like(a)
+        width = (a.shape[1],)
+        for lo in range(0, src.shape[0], chunk):
+            part = slice(lo, lo + chunk)
+            z = _pre_activation(a, c, type_table, src[part], dst[part], edge_type[part])
+            out.index_add_(0, dst[part], F.layer_norm(z, width, weight, bias, eps).relu_())
+        ctx.save_for_backward(a, c, type_table, src, dst, edge_type, weight, bias)
+        ctx.eps, ctx.chunk = eps, chunk
+        return out
+
+    @staticmethod
+    def backward(ctx, grad_out: Tensor):
+        a, c, type_table, src, dst, edge_type, weight, bias = ctx.saved_tensors
+        grad_a, grad_c = torch.zeros_like(a), torch.zeros_like(c)
+        grad_t = torch.zeros_like(type_table) if type_table is not None else None
+        grad_w, grad_b = torch.zeros_like(weight), torch.zeros_like(bias)
+        weight, bias = weight.detach().requires_grad_(), bias.detach().requires_grad_()
+        width = (a.shape[1],)
+        for lo in range(0, src.shape[0], ctx.chunk):
+            part = slice(lo, lo + ctx.chunk)
+            s, d, t = src[part], dst[part], edge_type[part]
+            z = _pre_activation(a, c, type_table, s, d, t).requires_grad_()
+            # autograd on just this chunk's LayerNorm + ReLU: their fused backward kernels
+            with torch.enable_grad():
+                y = torch.relu(F.layer_norm(z, width, weight, bias, ctx.eps))
+                gz, gw, gb = torch.autograd.grad(y, (z, weight, bias), grad_out.index_select(0, d))
+            grad_w += gw
+            grad_b += gb
+            grad_a.index_add_(0, d, gz)
+            grad_c.index_add_(0, s, gz)
+            if grad_t is not None:
+                grad_t.index_add_(0, t, gz)
+        return grad_a, grad_c, grad_t, None, None, None, grad_w, grad_b, None, None
+
+
+class TofgGraphLayer(nn.Module):
+    """One residual TOFG graph layer of width ``hidden``.
+
+    Parameters are the same for both forms (W1 is one ``Linear(2D, D)`` whose first D input
+    columns multiply h_i = h_dst), so one state dict runs either way. ``edge_types`` adds a
+    learned vector per edge type to the pre-activation ``[h_i || h_j] W1`` (the paper's formula
+    has no edge types). Biases: W1's bias is once per edge; W2's bias is inside the sum, so it is
+    added in-degree times, in both forms alike."""
+
+    def __init__(self, hidden: int, num_edge_types: int, edge_types: bool = False, impl: str = "optimised",
+                 recompute_edges: bool = True, edge_chunk: int = 16384) -> None:
+        super().__init__()
+        if impl not in GRAPH_IMPLS:
+            raise ValueError(f"graph layer impl must be one of {GRAPH_IMPLS}, got {impl!r}")
+        if edge_chunk < 1:
+            raise ValueError(f"edge_chunk must be >= 1, got {edge_chunk}")
+        self.hidden, self.impl = hidden, impl
+        self.recompute_edges, self.edge_chunk = recompute_edges, edge_chunk
+        self.w1 = nn.Linear(2 * hidden, hidden)
+        self.norm = nn.LayerNorm(hidden)
+        self.w2 = nn.Linear(hidden, hidden)
+        self.type_bias = nn.Embedding(num_edge_types, hidden) if edge_types else None
+
+    def forward(self, h: Tensor, edge_index: Tensor, edge_type: Tensor) -> Tensor:
+        """``h`` (N, D), ``edge_index`` (2, E) src -> dst, ``edge_type`` (E,) -> new ``h`` (N, D)."""
+        if self.impl == "direct":
+            return self.forward_direct(h, edge_index, edge_type)
+        return self.forward_optimised(h, edge_index, edge_type)
+
+    def forward_direct(self, h: Tensor, edge_index: Tensor, edge_type: Tensor) -> Tensor:
+        """The formula per edge: ``h_i + sum_j phi([h_i || h_j] W1 (+ t)) W2``."""
+        src, dst = edge_index[0], edge_index[1]
+        z = self.w1(torch.cat([h.index_select(0, dst), h.index_select(0, src)], dim=1))
+        if self.type_bias is not None:
+            z = z + self.type_bias(edge_type)
+        messages = self.w2(torch.relu(self.norm(z)))
+        return h + torch.zeros_like(h).index_add(0, dst, messages)
+
+    def forward_optimised(self, h: Tensor, edge_index: Tensor, edge_type: Tensor) -> Tensor:
+        """Same result with O(D) work per edge: per-node halves of W1, W2 after aggregation."""
+        src, dst = edge_index[0], edge_index[1]
+        d = self.hidden
+        a = F.linear(h, self.w1.weight[:, :d], self.w1.bias)  # the h_i (receiver) half, with W1's bias
+        c = F.linear(h, self.w1.weight[:, d:])  # the h_j (sender) half
+        table = self.type_bias.weight if self.type_bias is not None else None
+        if self.recompute_edges:
+            summed = _EdgePhiSum.apply(a, c, table, src, dst, edge_type, self.norm.weight, self.norm.bias,
+                                       self.norm.eps, self.edge_chunk)
+        else:
+            # in place: LayerNorm's backward needs its input, not its output
+            phi = self.norm(_pre_activation(a, c, table, src, dst, edge_type)).relu_()
+            summed = torch.zeros_like(a).index_add(0, dst, phi)
+        in_degree = torch.bincount(dst, minlength=h.shape[0]).to(h.dtype)
+        return h + F.linear(summed, self.w2.weight) + in_degree[:, None] * self.w2.bias

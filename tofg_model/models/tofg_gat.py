@@ -1,0 +1,184 @@
+"""TOFG-GAT (paper section III.A): node embedding MLP, four residual TOFG graph layers over all TOFG
+edges, one 4-head cross-attention from the ego to the nodes of its own sample, and an MLP decoder
+to 12 future (x, y, yaw) in the ego frame. Architecture, parameter counts and choices:
+``tofg_model/models/README.md``.
+
+``.venv/bin/python -m tofg_model.models.tofg_gat`` prints the parameter count of the default
+configuration and of ``PAPER_542K``, by part."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+
+import torch
+from torch import Tensor, nn
+
+from tofg_data.tofg.sample import FEATURE, NODE_FEATURES, EdgeType
+from tofg_model.data.batch import TofgBatch
+from tofg_model.metrics import wrap_angle
+from tofg_model.models.graph_layer import GRAPH_IMPLS, TofgGraphLayer, segment_softmax
+
+
+@dataclass(frozen=True)
+class TofgGatConfig:
+    """Widths and switches of TOFG-GAT. Defaults are the paper read literally (every layer 128 wide:
+    354,212 parameters); ``PAPER_542K`` is the configuration matching the paper's 542K."""
+
+    hidden: int = 128  # node embedding, graph layers, attention
+    embed_layers: int = 4
+    embed_hidden: int = 128  # inner width of the embedding MLP
+    graph_layers: int = 4
+    heads: int = 4
+    decoder_layers: int = 3
+    decoder_hidden: int = 128  # inner width of the decoder MLP
+    future_steps: int = 12
+    edge_types: bool = False  # a learned vector per edge type in each graph layer's pre-activation
+    graph_impl: str = "optimised"  # or "direct": the per-edge formula, the reference
+    # optimised layer only: run the per-edge part in chunks of edge_chunk edges and recompute them
+    # in backward instead of keeping them: memory O(N D) instead of O(E D), same results, and on
+    # CPU no slower (chunks stay in cache; see README.md). False: plain autograd over all edges.
+    recompute_edges: bool = True
+    edge_chunk: int = 16384
+    # fixed input / output scales so that the MLPs see O(1) numbers: node positions and the
+    # predicted x, y in units of position_scale_m, flow velocities in units of speed_scale_mps
+    position_scale_m: float = 10.0
+    speed_scale_mps: float = 10.0
+
+    def __post_init__(self) -> None:
+        counts = ("hidden", "embed_layers", "embed_hidden", "graph_layers", "heads", "decoder_layers",
+                  "decoder_hidden", "future_steps", "edge_chunk")
+        for name in counts:
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"TofgGatConfig.{name} must be an int >= 1, got {value!r}")
+        if self.embed_layers < 2 or self.decoder_layers < 2:
+            raise ValueError("TofgGatConfig: embed_layers and decoder_layers must be >= 2 (an MLP with a hidden layer)")
+        if self.hidden % self.heads:
+            raise ValueError(f"TofgGatConfig: hidden {self.hidden} is not divisible by heads {self.heads}")
+        if self.graph_impl not in GRAPH_IMPLS:
+            raise ValueError(f"TofgGatConfig.graph_impl must be one of {GRAPH_IMPLS}, got {self.graph_impl!r}")
+        if not self.position_scale_m > 0 or not self.speed_scale_mps > 0:
+            raise ValueError("TofgGatConfig: position_scale_m and speed_scale_mps must be > 0")
+
+    def to_dict(self) -> dict:
+        """Plain JSON-ready values."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> TofgGatConfig:
+        """The inverse of ``to_dict``; unknown keys are refused, missing keys take the defaults."""
+        unknown = sorted(set(data) - {f.name for f in fields(cls)})
+        if unknown:
+            raise ValueError(f"unknown TOFG-GAT config keys: {', '.join(unknown)}")
+        return cls(**data)
+
+
+# 256-wide inner layers in the embedding and decoder MLPs, 128 everywhere else: 541,732 parameters,
+# the paper's "542K" (README.md in this folder has the arithmetic)
+PAPER_542K = TofgGatConfig(embed_hidden=256, decoder_hidden=256)
+
+
+def mlp(sizes: list[int]) -> nn.Sequential:
+    """Linear layers of these sizes with ReLU between them (none after the last)."""
+    layers: list[nn.Module] = []
+    for i, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:])):
+        if i:
+            layers.append(nn.ReLU())
+        layers.append(nn.Linear(n_in, n_out))
+    return nn.Sequential(*layers)
+
+
+class EgoCrossAttention(nn.Module):
+    """Multi-head attention from one query per sample to the nodes of that sample only (eq. 2):
+    ``softmax(Q K^T / sqrt(d_k)) V`` per head, heads concatenated, then ``W_att``. The softmax is
+    grouped by the node -> sample vector (``segment_softmax``), so there is no padding or dense
+    (samples x nodes) mask; Q, K, V and W_att are single linear layers."""
+
+    def __init__(self, hidden: int, heads: int) -> None:
+        super().__init__()
+        self.heads, self.head_dim = heads, hidden // heads
+        self.q, self.k, self.v = nn.Linear(hidden, hidden), nn.Linear(hidden, hidden), nn.Linear(hidden, hidden)
+        self.out = nn.Linear(hidden, hidden)
+
+    def forward(self, query: Tensor, h: Tensor, batch: Tensor) -> tuple[Tensor, Tensor]:
+        """``query`` (B, D), node embeddings ``h`` (N, D), ``batch`` (N,) -> (``y_att`` (B, D), the
+        attention weights (N, heads), summing to 1 over each sample's nodes per head). A sample
+        without nodes attends to nothing: its heads are 0 before ``W_att``."""
+        samples, nodes = query.shape[0], h.shape[0]
+        q = self.q(query).view(samples, self.heads, self.head_dim)
+        k = self.k(h).view(nodes, self.heads, self.head_dim)
+        v = self.v(h).view(nodes, self.heads, self.head_dim)
+        logits = (k * q.index_select(0, batch)).sum(-1) / math.sqrt(self.head_dim)
+        weights = segment_softmax(logits, batch, samples)
+        heads = torch.zeros_like(q).index_add(0, batch, weights[..., None] * v)
+        return self.out(heads.reshape(samples, -1)), weights
+
+
+class TofgGat(nn.Module):
+    """``forward(batch) -> (B, future_steps, 3)``: x, y (m) and yaw (rad, in [-pi, pi), relative to the
+    ego heading at t0) in each sample's ego frame at t0."""
+
+    def __init__(self, config: TofgGatConfig = TofgGatConfig()) -> None:
+        super().__init__()
+        self.config = config
+        d = config.hidden
+        scale = torch.ones(len(NODE_FEATURES))
+        for name in ("mid_x", "mid_y"):
+            scale[FEATURE[name]] = 1 / config.position_scale_m
+        for name in ("flow_vx", "flow_vy"):
+            scale[FEATURE[name]] = 1 / config.speed_scale_mps
+        # derived from the config, so not part of the state dict
+        self.register_buffer("feature_scale", scale, persistent=False)
+        self.embed = mlp([len(NODE_FEATURES)] + [config.embed_hidden] * (config.embed_layers - 1) + [d])
+        self.graph = nn.ModuleList(
+            TofgGraphLayer(d, len(EdgeType), config.edge_types, config.graph_impl, config.recompute_edges,
+                           config.edge_chunk)
+            for _ in range(config.graph_layers))
+        # the query of a sample whose ego occupies no node at the current frame (e.g. off the map)
+        self.no_ego_query = nn.Parameter(torch.zeros(d))
+        self.attention = EgoCrossAttention(d, config.heads)
+        self.decoder = mlp([d] + [config.decoder_hidden] * (config.decoder_layers - 1) + [config.future_steps * 3])
+
+    def encode(self, batch: TofgBatch) -> Tensor:
+        """Node embeddings after the graph layers, (N, hidden)."""
+        h = self.embed(batch.x * self.feature_scale)
+        for layer in self.graph:
+            h = layer(h, batch.edge_index, batch.edge_type)
+        return h
+
+    def ego_query(self, h: Tensor, batch: TofgBatch) -> Tensor:
+        """Per sample the mean embedding of the ego's current-frame nodes, or the learned
+        ``no_ego_query`` where it has none; (B, hidden)."""
+        samples = batch.num_samples
+        counts = torch.bincount(batch.ego_batch, minlength=samples).to(h.dtype)[:, None]
+        summed = h.new_zeros((samples, h.shape[1])).index_add(0, batch.ego_batch, h.index_select(0, batch.ego_nodes))
+        return torch.where(counts > 0, summed / counts.clamp(min=1), self.no_ego_query.expand(samples, -1))
+
+    def attend(self, batch: TofgBatch) -> tuple[Tensor, Tensor]:
+        """The prediction (B, steps, 3) and the ego's attention weights over the nodes (N, heads)."""
+        h = self.encode(batch)
+        y, weights = self.attention(self.ego_query(h, batch), h, batch.batch)
+        out = self.decoder(y).view(batch.num_samples, self.config.future_steps, 3)
+        xy = out[..., :2] * self.config.position_scale_m
+        return torch.cat([xy, wrap_angle(out[..., 2:])], dim=-1), weights
+
+    def forward(self, batch: TofgBatch) -> Tensor:
+        """The prediction (B, steps, 3): x, y, yaw in the ego frame."""
+        return self.attend(batch)[0]
+
+
+def parameter_breakdown(model: TofgGat) -> dict[str, int]:
+    """Parameters per top-level part (embed, graph, no_ego_query, attention, decoder) and in all."""
+    parts: dict[str, int] = {}
+    for name, p in model.named_parameters():
+        part = name.split(".")[0]
+        parts[part] = parts.get(part, 0) + p.numel()
+    parts["total"] = sum(parts.values())
+    return parts
+
+
+if __name__ == "__main__":
+    for label, config in (("default", TofgGatConfig()), ("PAPER_542K", PAPER_542K)):
+        counts = parameter_breakdown(TofgGat(config))
+        print(f"{label}: " + ", ".join(f"{k} {v:,}" for k, v in counts.items()))
