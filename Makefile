@@ -29,12 +29,14 @@ demo: $(STAMP)
 	$(VENV)/bin/tofg-data inspect $(DEMO)/shards
 	$(VENV)/bin/tofg-data render --scenes $(DEMO)/scenes --scenarios $(DEMO)/lane_changes.parquet --scenario 0 \
 		--preset fast --out $(DEMO)/sample.png
-	# a brief TOFG-GAT run on the fast shards (the paper's protocol but 3 epochs at lr 1e-3); they hold
-	# no test split, so the evaluation table is of val
-	$(VENV)/bin/tofg-model train --shards $(DEMO)/shards --model tofg-gat --out $(DEMO)/runs/fast --epochs 3 \
-		--lr 1e-3 --cache-dir $(DEMO)/cache
-	$(VENV)/bin/tofg-model evaluate --shards $(DEMO)/shards --checkpoint $(DEMO)/runs/fast/best.pt --split val \
-		--cache-dir $(DEMO)/cache
+	# a brief TOFG-GAT run (2 epochs, batch 8, lr 1e-3; the paper protocol is the default) on shards of the random anchors,
+	# which fill all three splits (the few lane changes of ten minutes of driving do not)
+	$(VENV)/bin/tofg-data build $(DEMO)/scenes $(DEMO)/random.parquet --out $(DEMO)/shards_random --preset fast \
+		--workers 2
+	$(VENV)/bin/tofg-model train --shards $(DEMO)/shards_random --model tofg-gat --out $(DEMO)/runs/fast \
+		--epochs 2 --batch-size 8 --lr 1e-3 --cache-dir $(DEMO)/cache
+	$(VENV)/bin/tofg-model evaluate --shards $(DEMO)/shards_random --checkpoint $(DEMO)/runs/fast/best.pt \
+		--split test --cache-dir $(DEMO)/cache
 
 test: $(STAMP)
 	$(PY) -m pytest -q
