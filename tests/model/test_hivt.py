@@ -12,10 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from tofg_data.mining.mine import MineConfig, mine
-from tofg_data.tofg.config import preset
 from tofg_data.tofg.sample import EdgeType
-from tofg_data.tofg.scenario_samples import ScenarioSampler
 from tofg_model.data.batch import TofgBatch, collate
 from tofg_model.loss import imitation_loss
 from tofg_model.models import count_parameters
@@ -23,26 +20,6 @@ from tofg_model.models.hivt import NAME, Hivt, HivtConfig, parameter_breakdown, 
 
 TINY = {"hidden": 16, "heads": 2, "temporal_layers": 1, "global_layers": 1, "dropout": 0.0}
 HISTORY_STEP_S = 0.375
-
-
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
-def real_samples(scenes) -> list[dict[str, np.ndarray]]:
-    """Four fast-preset samples spread over both logs (both cities) of the ``exact_scenes`` world."""
-    rows = mine(scenes, MineConfig(kind="random")).scenarios.sort(["log", "anchor_timestamp_us"]).to_dicts()
-    sampler = ScenarioSampler(scenes, preset("fast"))
-    return [sampler.build(rows[i]) for i in (0, len(rows) // 3, len(rows) // 2, len(rows) - 5)]
-
-
-@pytest.fixture(scope="module")
-def samples(exact_scenes) -> list[dict[str, np.ndarray]]:
-    return real_samples(exact_scenes)
 
 
 def hand_made_sample(seed: int, others: int, lane_lengths: tuple[int, ...], missing: bool = False

@@ -14,10 +14,7 @@ import numpy as np
 import pytest
 import torch
 
-from tofg_data.mining.mine import MineConfig, mine
-from tofg_data.tofg.config import preset
 from tofg_data.tofg.sample import EdgeType
-from tofg_data.tofg.scenario_samples import ScenarioSampler
 from tofg_model.data.batch import TofgBatch, collate
 from tofg_model.loss import imitation_loss
 from tofg_model.models.lanegcn import (
@@ -27,22 +24,6 @@ from tofg_model.models.lanegcn import (
 TINY = {"hidden": 16, "actor_channels": [8, 16], "actor_blocks": 1, "map_blocks": 1, "attention_layers": 1}
 ORDERS = {NAME: ("a2l", "l2a", "a2a"), A2A_FIRST_NAME: ("a2a", "a2l", "l2a")}
 FLOATS = ("agent_history", "lane_features", "target")
-
-
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
-@pytest.fixture(scope="module")
-def samples(exact_scenes) -> list[dict[str, np.ndarray]]:
-    """Four fast-preset samples spread over both logs (both cities)."""
-    rows = mine(exact_scenes, MineConfig(kind="random")).scenarios.sort(["log", "anchor_timestamp_us"]).to_dicts()
-    sampler = ScenarioSampler(exact_scenes, preset("fast"))
-    return [sampler.build(rows[i]) for i in (0, len(rows) // 3, len(rows) // 2, len(rows) - 5)]
 
 
 def tiny_model(name: str = NAME, seed: int = 0, dtype: torch.dtype = torch.float64, **overrides: object) -> LaneGcn:

@@ -5,12 +5,11 @@ configuration, and a handful of real samples overfit."""
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
 
-from tests.model.test_hivt import as_float64, check_prediction, hand_made_sample, real_samples
+from tests.model.test_hivt import as_float64, check_prediction, hand_made_sample
 from tofg_model.data.batch import collate
 from tofg_model.loss import imitation_loss
 from tofg_model.models import count_parameters
@@ -20,19 +19,6 @@ from tofg_model.models.mmtransformer import (NAME, Attention, MmTransformer, MmT
 TINY = {"hidden": 16, "heads": 2, "ffn": 32, "proposals": 3, "motion_encoder_layers": 1, "motion_decoder_layers": 1,
         "lane_encoder_layers": 1, "lane_decoder_layers": 1, "social_layers": 1, "subgraph_hidden": 8,
         "position_hidden": 8, "confidence_hidden": 8, "polyline_vectors": 4}
-
-
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
-@pytest.fixture(scope="module")
-def samples(exact_scenes) -> list[dict[str, np.ndarray]]:
-    return real_samples(exact_scenes)
 
 
 def tiny_model(seed: int = 0, dtype: torch.dtype = torch.float64, **overrides: object) -> MmTransformer:

@@ -13,10 +13,7 @@ import numpy as np
 import pytest
 import torch
 
-from tofg_data.mining.mine import MineConfig, mine
-from tofg_data.tofg.config import preset
 from tofg_data.tofg.sample import EdgeType
-from tofg_data.tofg.scenario_samples import ScenarioSampler
 from tofg_model.data.batch import TofgBatch, collate
 from tofg_model.loss import imitation_loss
 from tofg_model.models import MODELS, build_model, count_parameters
@@ -24,22 +21,6 @@ from tofg_model.models.graph_layer import TofgGraphLayer, _EdgePhiSum, segment_s
 from tofg_model.models.tofg_gat import PAPER_542K, TofgGat, TofgGatConfig, parameter_breakdown
 
 TINY = {"hidden": 16, "heads": 2, "embed_hidden": 16, "decoder_hidden": 16}
-
-
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
-@pytest.fixture(scope="module")
-def samples(exact_scenes) -> list[dict[str, np.ndarray]]:
-    """Four fast-preset samples spread over both logs (both cities)."""
-    rows = mine(exact_scenes, MineConfig(kind="random")).scenarios.sort(["log", "anchor_timestamp_us"]).to_dicts()
-    sampler = ScenarioSampler(exact_scenes, preset("fast"))
-    return [sampler.build(rows[i]) for i in (0, len(rows) // 3, len(rows) // 2, len(rows) - 5)]
 
 
 def tiny_model(seed: int = 0, dtype: torch.dtype = torch.float64, **overrides: object) -> TofgGat:

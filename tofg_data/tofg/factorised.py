@@ -42,7 +42,7 @@ def factorise(sample: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     if not np.array_equal(frames[:, :, STATIC_COLUMNS], np.broadcast_to(static, (t, n, len(STATIC_COLUMNS)))):
         raise ValueError("node positions or route flags differ between frames: not a TOFG sample")
     occupied = np.flatnonzero(x[:, FEATURE["occupied"]] > 0)
-    etype, (src, dst) = sample["edge_type"], sample["edge_index"]
+    etype, src = sample["edge_type"], sample["edge_index"][0]
     static_mask = (etype < EdgeType.INTERACT) & (src < n)
     out = {
         "static_nodes": np.ascontiguousarray(static),

@@ -52,7 +52,7 @@ class _EdgePhiSum(torch.autograd.Function):
     """``s_i = sum_{j -> i} relu(layer_norm(a_i + c_j (+ t_type)))`` chunk by chunk of edges.
 
     Backward recomputes each chunk's pre-activation and LayerNorm rather than keeping two (E, D)
-    activations per layer: at the paper preset a batch of 16 has ~2.9 M edges, ~12 GB for four
+    activations per layer: at the paper preset a batch of 16 has 1.5-3 M edges, 6-12 GB for four
     layers of D = 128."""
 
     @staticmethod

@@ -21,12 +21,13 @@ configuration, by part."""
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass
 
 import torch
 from torch import Tensor, nn
 
 from tofg_model.data.batch import TofgBatch
+from tofg_model.models.model_config import ModelConfig
 from tofg_model.metrics import wrap_angle
 from tofg_model.models.graph_layer import segment_softmax
 
@@ -42,9 +43,11 @@ GLOBAL_EDGE_FEATURES = 4  # relative position 2, cos/sin of the relative yaw 2
 
 
 @dataclass(frozen=True)
-class HivtConfig:
+class HivtConfig(ModelConfig):
     """Widths and depths of HiVT. The defaults are HiVT-128 (8 heads, FFN 4x) with 2 temporal and 2
     global layers and one mode: 1,685,552 parameters, the TOFG paper's "1.7M" (hivt.md)."""
+
+    LABEL = "HiVT"
 
     hidden: int = 128
     heads: int = 8
@@ -72,18 +75,6 @@ class HivtConfig:
         for name in ("local_radius_m", "position_scale_m", "speed_scale_mps"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"HivtConfig.{name} must be > 0, got {getattr(self, name)!r}")
-
-    def to_dict(self) -> dict:
-        """Plain JSON-ready values."""
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, data: dict) -> HivtConfig:
-        """The inverse of ``to_dict``; unknown keys are refused, missing keys take the defaults."""
-        unknown = sorted(set(data) - {f.name for f in fields(cls)})
-        if unknown:
-            raise ValueError(f"unknown HiVT config keys: {', '.join(unknown)}")
-        return cls(**data)
 
 
 def sample_pairs(row_batch: Tensor, col_batch: Tensor, num_samples: int) -> tuple[Tensor, Tensor]:

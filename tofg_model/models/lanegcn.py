@@ -16,13 +16,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass
 
 import torch
 from torch import Tensor, nn
 
 from tofg_data.tofg.sample import LANE_FEATURES, EdgeType
 from tofg_model.data.batch import TofgBatch
+from tofg_model.models.model_config import ModelConfig
 from tofg_model.metrics import wrap_angle
 
 NAME = "lanegcn"
@@ -36,9 +37,11 @@ META_COLUMNS = tuple(range(LANE_FEATURES.index("tl_red"), len(LANE_FEATURES)))
 
 
 @dataclass(frozen=True)
-class LaneGcnConfig:
+class LaneGcnConfig(ModelConfig):
     """Widths, depths, the fusion order and the radii. The defaults (1,966,692 parameters) are the
     ``lanegcn`` baseline sized to the TOFG paper's 1.9M (lanegcn.md has the arithmetic)."""
+
+    LABEL = "LaneGCN"
 
     hidden: int = 128  # actor and lane feature width (LaneGCN's n_actor = n_map)
     actor_channels: tuple[int, ...] = (32, 64, 128)  # ActorNet groups, one pyramid level each
@@ -76,19 +79,6 @@ class LaneGcnConfig:
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ValueError(f"LaneGcnConfig.{name} must be > 0, got {getattr(self, name)!r}")
-
-    def to_dict(self) -> dict:
-        """Plain JSON-ready values (tuples become lists)."""
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
-
-    @classmethod
-    def from_dict(cls, data: dict) -> LaneGcnConfig:
-        """The inverse of ``to_dict``; unknown keys are refused, missing keys take the defaults."""
-        known = {f.name: f for f in fields(cls)}
-        unknown = sorted(set(data) - set(known))
-        if unknown:
-            raise ValueError(f"unknown LaneGCN config keys: {', '.join(unknown)}")
-        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
 
 
 # the TOFG paper's modified LaneGCN: the same network with A2A moved before A2L

@@ -29,13 +29,14 @@ configuration, by part."""
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
 from tofg_model.data.batch import TofgBatch
+from tofg_model.models.model_config import ModelConfig
 from tofg_model.loss import imitation_loss
 from tofg_model.metrics import wrap_angle
 from tofg_model.models.hivt import first_rows
@@ -50,11 +51,13 @@ LANE_VECTOR_FEATURES = 10  # start xy, end xy, lights 4, on route, connector
 
 
 @dataclass(frozen=True)
-class MmTransformerConfig:
+class MmTransformerConfig(ModelConfig):
     """Widths and depths of mmTransformer. The defaults are the released model's widths (d_model
     128, 2 heads, FFN 256, 6 proposals, 32-wide lane subgraph) with 2 + 2 motion layers, 1 lane
     encoder, 2 lane decoder and 1 social layer: 1,633,637 parameters, the TOFG paper's "1.6M"
     (mmtransformer.md)."""
+
+    LABEL = "mmTransformer"
 
     hidden: int = 128
     heads: int = 2
@@ -90,18 +93,6 @@ class MmTransformerConfig:
             raise ValueError(f"MmTransformerConfig.dropout must be in [0, 1), got {self.dropout!r}")
         if not self.position_scale_m > 0 or not self.speed_scale_mps > 0:
             raise ValueError("MmTransformerConfig: position_scale_m and speed_scale_mps must be > 0")
-
-    def to_dict(self) -> dict:
-        """Plain JSON-ready values."""
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, data: dict) -> MmTransformerConfig:
-        """The inverse of ``to_dict``; unknown keys are refused, missing keys take the defaults."""
-        unknown = sorted(set(data) - {f.name for f in fields(cls)})
-        if unknown:
-            raise ValueError(f"unknown mmTransformer config keys: {', '.join(unknown)}")
-        return cls(**data)
 
 
 def slots(batch_vector: Tensor, num_samples: int) -> Tensor:

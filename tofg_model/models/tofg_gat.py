@@ -9,21 +9,24 @@ configuration and of ``PAPER_542K``, by part."""
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass
 
 import torch
 from torch import Tensor, nn
 
 from tofg_data.tofg.sample import FEATURE, NODE_FEATURES, EdgeType
 from tofg_model.data.batch import TofgBatch
+from tofg_model.models.model_config import ModelConfig
 from tofg_model.metrics import wrap_angle
 from tofg_model.models.graph_layer import GRAPH_IMPLS, TofgGraphLayer, segment_softmax
 
 
 @dataclass(frozen=True)
-class TofgGatConfig:
+class TofgGatConfig(ModelConfig):
     """Widths and switches of TOFG-GAT. Defaults are the paper read literally (every layer 128 wide:
     354,212 parameters); ``PAPER_542K`` is the configuration matching the paper's 542K."""
+
+    LABEL = "TOFG-GAT"
 
     hidden: int = 128  # node embedding, graph layers, attention
     embed_layers: int = 4
@@ -60,18 +63,6 @@ class TofgGatConfig:
             raise ValueError(f"TofgGatConfig.graph_impl must be one of {GRAPH_IMPLS}, got {self.graph_impl!r}")
         if not self.position_scale_m > 0 or not self.speed_scale_mps > 0:
             raise ValueError("TofgGatConfig: position_scale_m and speed_scale_mps must be > 0")
-
-    def to_dict(self) -> dict:
-        """Plain JSON-ready values."""
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, data: dict) -> TofgGatConfig:
-        """The inverse of ``to_dict``; unknown keys are refused, missing keys take the defaults."""
-        unknown = sorted(set(data) - {f.name for f in fields(cls)})
-        if unknown:
-            raise ValueError(f"unknown TOFG-GAT config keys: {', '.join(unknown)}")
-        return cls(**data)
 
 
 # 256-wide inner layers in the embedding and decoder MLPs, 128 everywhere else: 541,732 parameters,
