@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import gc
+import os
 import statistics
 import tempfile
 import time
@@ -64,8 +65,9 @@ def train_bytes(config: TofgGatConfig, edges: int) -> int:
 
 
 def interleaved_ms(calls: dict[str, Callable[[], object]], repeats: int) -> dict[str, float]:
-    """Median milliseconds per call of each, after one warm-up call each; the calls take turns in
-    every round, so load from other processes falls on all of them alike."""
+    """Fastest of ``repeats`` timed calls of each, in milliseconds, after one warm-up call each.
+    The calls take turns in every round, so a burst of load from other processes falls on all of
+    them alike; the minimum, because on a shared machine other load only ever adds time."""
     times: dict[str, list[float]] = {name: [] for name in calls}
     for round_ in range(repeats + 1):
         for name, fn in calls.items():
@@ -73,7 +75,7 @@ def interleaved_ms(calls: dict[str, Callable[[], object]], repeats: int) -> dict
             fn()
             if round_:
                 times[name].append((time.perf_counter() - t) * 1e3)
-    return {name: statistics.median(ts) for name, ts in times.items()}
+    return {name: min(ts) for name, ts in times.items()}
 
 
 def train_step(config: TofgGatConfig, batch: TofgBatch) -> Callable[[], None]:
@@ -108,7 +110,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--logs", type=int, default=2)
     parser.add_argument("--duration-s", type=int, default=60)
-    parser.add_argument("--repeats", type=int, default=3, help="timed calls per measurement (median)")
+    parser.add_argument("--repeats", type=int, default=3, help="timed calls per measurement (fastest kept)")
     parser.add_argument("--inference-samples", type=int, default=4)
     parser.add_argument("--threads", type=int, default=torch.get_num_threads())
     parser.add_argument("--config", choices=sorted(CONFIGS), default="default")
@@ -126,7 +128,7 @@ def main() -> None:
         print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; model config {args.config}: "
               f"{count_parameters(TofgGat(base)):,} parameters (default {count_parameters(TofgGat()):,}, "
               f"paper-542k {count_parameters(TofgGat(PAPER_542K)):,}); {len(rows)} scenarios; "
-              f"median of {args.repeats} after a warm-up\n")
+              f"fastest of {args.repeats} after a warm-up; load average {os.getloadavg()[0]:.2f}\n")
         print("| preset | nodes / sample | edges / sample | graph layer | train ms b=3 | train ms b=16 "
               "| infer ms / sample | direct / this: b=3, b=16, infer |")
         print("|---|---|---|---|---|---|---|---|")
@@ -162,6 +164,7 @@ def main() -> None:
                           else f"{direct[k] / res[k]:.2f}x" for k in res]
                 print(f"| {preset_name} | {nodes:.0f} | {edges:.0f} | {label} | {' | '.join(cells)} | "
                       f"{', '.join(ratios)} |")
+        print(f"\nload average at the end {os.getloadavg()[0]:.2f} (2 cores: above ~2 other work shares them)")
 
 
 if __name__ == "__main__":
