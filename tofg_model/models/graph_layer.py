@@ -144,7 +144,8 @@ class TofgGraphLayer(nn.Module):
         a = F.linear(h, self.w1.weight[:, :d], self.w1.bias)  # the h_i (receiver) half, with W1's bias
         c = F.linear(h, self.w1.weight[:, d:])  # the h_j (sender) half
         table = self.type_bias.weight if self.type_bias is not None else None
-        if self.recompute_edges:
+        # recomputing only saves memory that autograd would keep: without gradients the plain path is faster
+        if self.recompute_edges and torch.is_grad_enabled():
             summed = _EdgePhiSum.apply(a, c, table, src, dst, edge_type, self.norm.weight, self.norm.bias,
                                        self.norm.eps, self.edge_chunk)
         else:
