@@ -129,9 +129,9 @@ def main() -> None:
               f"{count_parameters(TofgGat(base)):,} parameters (default {count_parameters(TofgGat()):,}, "
               f"paper-542k {count_parameters(TofgGat(PAPER_542K)):,}); {len(rows)} scenarios; "
               f"fastest of {args.repeats} after a warm-up; load average {os.getloadavg()[0]:.2f}\n")
-        print("| preset | nodes / sample | edges / sample | graph layer | train ms b=3 | train ms b=16 "
+        print("| preset | nodes / sample | edges / sample | graph layer | params | train ms b=3 | train ms b=16 "
               "| infer ms / sample | direct / this: b=3, b=16, infer |")
-        print("|---|---|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|---|---|")
         for preset_name in ("fast", "paper"):
             sampler = ScenarioSampler(root / "scenes", PRESETS[preset_name])
             samples = [sampler.build(row) for row in rows]
@@ -162,7 +162,8 @@ def main() -> None:
                 cells = [f"{v:.0f}" if isinstance(v, float) else v for v in res.values()]
                 ratios = ["-" if not (isinstance(direct[k], float) and isinstance(res[k], float))
                           else f"{direct[k] / res[k]:.2f}x" for k in res]
-                print(f"| {preset_name} | {nodes:.0f} | {edges:.0f} | {label} | {' | '.join(cells)} | "
+                params = count_parameters(TofgGat(configs[label]))
+                print(f"| {preset_name} | {nodes:.0f} | {edges:.0f} | {label} | {params:,} | {' | '.join(cells)} | "
                       f"{', '.join(ratios)} |")
         print(f"\nload average at the end {os.getloadavg()[0]:.2f} (2 cores: above ~2 other work shares them)")
 
