@@ -27,6 +27,7 @@ import torch
 from torch import Tensor, nn
 
 from tofg_model.data.batch import TofgBatch
+from tofg_model.models import parameters_by_part
 from tofg_model.models.model_config import ModelConfig
 from tofg_model.metrics import wrap_angle
 from tofg_model.models.graph_layer import segment_softmax
@@ -304,12 +305,7 @@ def parameter_breakdown(model: Hivt) -> dict[str, int]:
              "agent_lane": ("lane_embed", "light_embed", "route_embed", "connector_embed", "agent_lane"),
              "global": ("pose_embed", "interactor", "global_norm", "global_out"),
              "decoder": ("decoder_in", "location", "heading")}
-    owner = {module: part for part, modules in parts.items() for module in modules}
-    counts = dict.fromkeys(parts, 0)
-    for name, p in model.named_parameters():
-        counts[owner[name.split(".")[0]]] += p.numel()
-    counts["total"] = sum(counts.values())
-    return counts
+    return parameters_by_part(model, parts)
 
 
 if __name__ == "__main__":

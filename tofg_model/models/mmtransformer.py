@@ -36,6 +36,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from tofg_model.data.batch import TofgBatch
+from tofg_model.models import parameters_by_part
 from tofg_model.models.model_config import ModelConfig
 from tofg_model.loss import imitation_loss
 from tofg_model.metrics import wrap_angle
@@ -398,12 +399,7 @@ def parameter_breakdown(model: MmTransformer) -> dict[str, int]:
                      "lane_decoder_norm"),
              "social": ("social_flatten", "social_fuse", "social_encoder", "social_norm"),
              "heads": ("regression", "confidence")}
-    owner = {module: part for part, modules in parts.items() for module in modules}
-    counts = dict.fromkeys(parts, 0)
-    for name, p in model.named_parameters():
-        counts[owner[name.split(".")[0]]] += p.numel()
-    counts["total"] = sum(counts.values())
-    return counts
+    return parameters_by_part(model, parts)
 
 
 if __name__ == "__main__":

@@ -16,6 +16,7 @@ from torch import Tensor, nn
 
 from tofg_data.tofg.sample import FEATURE, NODE_FEATURES, EdgeType
 from tofg_model.data.batch import TofgBatch
+from tofg_model.models import parameters_by_part
 from tofg_model.models.model_config import ModelConfig
 from tofg_model.metrics import wrap_angle
 from tofg_model.models.graph_layer import GRAPH_IMPLS, TofgGraphLayer, segment_softmax
@@ -161,12 +162,7 @@ class TofgGat(nn.Module):
 
 def parameter_breakdown(model: TofgGat) -> dict[str, int]:
     """Parameters per top-level part (embed, graph, no_ego_query, attention, decoder) and in all."""
-    parts: dict[str, int] = {}
-    for name, p in model.named_parameters():
-        part = name.split(".")[0]
-        parts[part] = parts.get(part, 0) + p.numel()
-    parts["total"] = sum(parts.values())
-    return parts
+    return parameters_by_part(model)
 
 
 if __name__ == "__main__":
