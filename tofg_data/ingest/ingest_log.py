@@ -11,12 +11,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import pyarrow as pa
+
 from tofg_data.ingest import layout
 from tofg_data.ingest import scene_schema as S
 from tofg_data.ingest.fingerprint import Fingerprint, fingerprint
-from tofg_data.ingest.scene_tables import READ_STEPS, log_scene_tables
+from tofg_data.ingest.scene_tables import READ_STEPS, box_scene_tables, frame_scene_tables, read_boxes, read_source
 from tofg_data.nuplan.errors import NuPlanFormatError
-from tofg_data.nuplan.log_db import LogDB
+from tofg_data.nuplan.log_db import LogDB, LogInfo
 from tofg_data.nuplan.map_reader import map_gpkg_path
 
 OK, SKIPPED, FAILED = "ok", "skipped", "failed"
@@ -89,6 +91,41 @@ def _up_to_date(job: LogJob, log: str, hasher: ThreadPoolExecutor) -> tuple[bool
     return current.result().same_content(known), current, marker
 
 
+def _read_and_write(job: LogJob, log: str, fp_future: Future[Fingerprint],
+                    staged: Path) -> tuple[LogInfo, dict[str, pa.Table]]:
+    """Read, validate and transform the log, writing each scene table into ``staged`` as soon as
+    it is ready. lidar_box (most of the rows) is read on its own thread and connection while the
+    other tables are read, transformed and written: a log takes about as long as its boxes."""
+    schemas = {t.name: t for t in S.LOG_TABLES}
+    steps = iter(range(1, len(READ_STEPS) + 1))
+    with LogDB(job.db_path) as db, ThreadPoolExecutor(max_workers=1) as box_reader, \
+            ThreadPoolExecutor(max_workers=WRITE_THREADS) as writer:
+        info = db.log()
+        if info.logfile != log:
+            raise NuPlanFormatError(job.db_path, f"log.logfile is {info.logfile!r} but the file is named {log!r}",
+                                    table="log", column="logfile")
+        # the map must exist, and be the one this scenes folder holds: fail now, not downstream
+        check_map(job.out, job.maps_root, info.map_version, job.force)
+        boxes = box_reader.submit(read_boxes, job.db_path)
+        src = read_source(db, lambda table: _report(job, next(steps), f"read {table}"))
+        fp_text = fp_future.result().text
+
+        def write(tables: dict[str, pa.Table]) -> list[Future[None]]:
+            # Arrow releases the GIL while encoding: files are written beside the reads
+            return [writer.submit(layout.write_parquet, table, staged / name / layout.PART, schemas[name], fp_text)
+                    for name, table in tables.items()]
+
+        tables = frame_scene_tables(src, fp_text)
+        written = write(tables)
+        # an error of the other tables is reported first, whatever the boxes hold (a fixed order)
+        box_tables = box_scene_tables(src, boxes.result())
+        _report(job, next(steps), "read lidar_box")
+        written += write(box_tables)
+        for future in written:
+            future.result()
+    return info, tables | box_tables
+
+
 def ingest_log(job: LogJob) -> LogOutcome:
     """Ingest ``job.db_path`` unless already ingested from the same content; never raises for a
     bad log, it reports it."""
@@ -100,27 +137,13 @@ def ingest_log(job: LogJob) -> LogOutcome:
         if fresh:
             return LogOutcome(log, str(job.db_path), SKIPPED, marker.get("location"), marker.get("rows", {}),
                               time.perf_counter() - t0, _peak_rss_mb())
-        with LogDB(job.db_path) as db:
-            info = db.log()
-            if info.logfile != log:
-                raise NuPlanFormatError(job.db_path, f"log.logfile is {info.logfile!r} but the file is named {log!r}",
-                                        table="log", column="logfile")
-            # the map must exist, and be the one this scenes folder holds: fail now, not downstream
-            check_map(job.out, job.maps_root, info.map_version, job.force)
-            steps = iter(range(1, len(READ_STEPS) + 1))
-            tables = log_scene_tables(db, lambda: fp_future.result().text,
-                                      lambda table: _report(job, next(steps), f"read {table}"))
-        fp = fp_future.result()
         staged = layout.staging_dir(job.out, log)
-        schemas = {t.name: t for t in S.LOG_TABLES}
         try:
-            # Arrow releases the GIL while encoding: the tables' files are written side by side
-            with ThreadPoolExecutor(max_workers=WRITE_THREADS) as pool:
-                list(pool.map(lambda item: layout.write_parquet(item[1], staged / item[0] / layout.PART,
-                                                                schemas[item[0]], fp.text), tables.items()))
+            info, tables = _read_and_write(job, log, fp_future, staged)
         except BaseException:
             shutil.rmtree(staged, ignore_errors=True)
             raise
+        fp = fp_future.result()
         _report(job, STEPS - 1, "written")
         rows = {name: t.num_rows for name, t in tables.items()}
         layout.publish_log(job.out, staged, info.map_version, log, {

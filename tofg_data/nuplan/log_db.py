@@ -5,7 +5,7 @@ go through ADBC's SQLite driver, which builds Arrow columns in C: a 1.3 M-row ``
 about 2.3 s raw, against about 12 s for ``sqlite3`` ``fetchall`` + pyarrow (2-core machine).
 ADBC infers one Arrow type per column and silently coerces values of another SQLite
 storage class (TEXT into a BLOB column, INTEGER into REAL), so every bulk query also returns a
-per-row count of non-BLOB values in BLOB columns, and any column of an unexpected Arrow type is
+per-row flag of non-BLOB values in BLOB columns, and any column of an unexpected Arrow type is
 diagnosed with a ``typeof()`` query on the plain ``sqlite3`` connection, which also serves the
 schema checks. Errors are NuPlanFormatError naming file, table, column and row (the row's token
 as hex, or its SQLite rowid where the token itself is unusable).
@@ -36,10 +36,11 @@ from tofg_data.nuplan.locations import LOCATIONS_BY_MAP_NAME
 from tofg_data.nuplan.quaternion import yaw_from_quaternion
 
 _ROWID = "__rowid"  # fetched with every bulk read, to name rows whose token is unusable
-_NONBLOB = "__nonblob"  # per row: how many BLOB-column values are not BLOB (or NULL)
+_NONBLOB = "__nonblob"  # per row: 1 when a BLOB column holds a value of another storage class
 _SQLITE_MAGIC = b"SQLite format 3\x00"
 _EXPECTED_STORAGE = {"blob": "an 8-byte BLOB", "integer": "INTEGER", "real": "REAL (FLOAT)", "text": "TEXT"}
 _LIDAR_PERIOD_TOLERANCE = 0.2  # median lidar_pc spacing must be within 20 % of 50 ms
+_BOX_FINITE = ("x", "y", "yaw", "width", "length", "height")
 
 
 @dataclass(frozen=True)
@@ -268,19 +269,25 @@ class LogDB:
         names = pl.col("category_token").replace_strict(categories["token"], categories["name"], return_dtype=pl.Utf8)
         return df.with_columns(names.alias("category")).drop(_ROWID)
 
-    def boxes(self) -> pl.DataFrame:
-        """``lidar_box`` in rowid order plus ``category`` (through its track).
+    def boxes(self, columns: Sequence[str] | None = None) -> pl.DataFrame:
+        """``lidar_box`` in rowid order plus ``category`` (through its track); ``columns`` (all by
+        default) are those wanted besides the validated ones, which are always read.
 
         Validated: ``lidar_pc`` and ``track`` rows exist (a NULL track is an error: the devkit
         silently drops such boxes), finite x, y, yaw, width, length, height.
         """
         table = "lidar_box"
-        df = self._read(table)
+        if columns is not None:
+            order = schema.TABLES_BY_NAME[table].column_names
+            wanted = set(columns) | {"token", "lidar_pc_token", "track_token", *_BOX_FINITE}
+            # in schema order; an unknown name sorts last and is refused by _read
+            columns = sorted(wanted, key=lambda c: order.index(c) if c in order else len(order))
+        df = self._read(table, columns)
         tracks = self.tracks()
         self._require_not_null(df, table, ["track_token"], reason="is NULL (the devkit silently drops such boxes)")
         self._require_fk(df, table, "lidar_pc_token", "lidar_pc")
         self._require_fk(df, table, "track_token", "track", tracks["token"])
-        self._require_finite(df, table, ["x", "y", "yaw", "width", "length", "height"])
+        self._require_finite(df, table, _BOX_FINITE)
         names = pl.col("track_token").replace_strict(tracks["token"], tracks["category"], return_dtype=pl.Utf8)
         return df.with_columns(names.alias("category")).drop(_ROWID)
 
@@ -362,9 +369,11 @@ class LogDB:
         blob_columns = [c for c in wanted if table.column(c).sql_type == schema.TOKEN]
         select = [f'rowid AS "{_ROWID}"', *(f'"{c}"' for c in wanted)]
         if blob_columns:
-            # one comparison per value (cheaper than an IN list): non-NULL values that are not BLOBs
-            counts = " + ".join(f"(\"{c}\" IS NOT NULL AND typeof(\"{c}\") <> 'blob')" for c in blob_columns)
-            select.append(f'({counts}) AS "{_NONBLOB}"')
+            # SQLite orders every NULL < INTEGER/REAL < TEXT < BLOB value, and x'' is the smallest
+            # BLOB: a value is of another storage class exactly when it is < x'' (NULLs give NULL).
+            # One comparison opcode per value, no function call: a third of the cost of typeof().
+            nonblob = " OR ".join(f"\"{c}\" < x''" for c in blob_columns)
+            select.append(f'({nonblob}) AS "{_NONBLOB}"')
         query = f'SELECT {", ".join(select)} FROM "{name}" ORDER BY rowid'
         try:
             (rows,) = self._sql.execute(f'SELECT count(*) FROM "{name}"').fetchone()
@@ -376,7 +385,7 @@ class LogDB:
         except (sqlite3.DatabaseError, adbc_sqlite.Error, OSError) as exc:
             raise self._error(f"SQLite could not read the table ({exc})", name) from None
         df = cast(pl.DataFrame, pl.from_arrow(arrow))
-        if blob_columns and df.height and int(df[_NONBLOB].max()) > 0:
+        if blob_columns and df.height and (df[_NONBLOB].max() or 0) > 0:
             for column in blob_columns:
                 problem = self._storage_problem(table, column, ("blob", "null"))
                 if problem is not None:
@@ -388,7 +397,7 @@ class LogDB:
         order = sorted(wanted, key=lambda c: c != table.primary_key)
         for column in order:
             df = df.with_columns(self._normalise(table, table.column(column), df))
-        if raw_key is not None:
+        if raw_key is not None and not self._key_is_unique_indexed(table):
             # normalising checked every key is 8 bytes: compare them as integers (2x faster than hex)
             dup = raw_key.cast(pl.Binary).bin.reinterpret(dtype=pl.UInt64).is_duplicated()
             i = _first_true(dup)
@@ -450,6 +459,17 @@ class LogDB:
         if all_null or s.dtype == pl.Utf8:
             return s.cast(pl.Utf8)
         raise self._storage_error(table, column.name, ("text", "null"))
+
+    def _key_is_unique_indexed(self, table: schema.Table) -> bool:
+        """Whether SQLite itself keeps the primary key unique: a full (not partial) UNIQUE index on
+        exactly that column, as nuPlan's ``PRIMARY KEY (token)`` creates. Its keys, checked to be
+        8-byte BLOBs, then cannot repeat, and the duplicate check is skipped."""
+        for _, index, unique, _, partial in self._sql.execute(f'PRAGMA index_list("{table.name}")'):
+            if unique and not partial:
+                columns = [row[2] for row in self._sql.execute(f'PRAGMA index_info("{index}")')]
+                if columns == [table.primary_key]:
+                    return True
+        return False
 
     def _storage_error(self, table: schema.Table, column: str, allowed: tuple[str, ...]) -> NuPlanFormatError:
         """The error for a column whose Arrow type shows values of a storage class outside ``allowed``."""
