@@ -23,7 +23,7 @@ from tofg_data.ingest import scene_schema as S
 from tofg_data.ingest.ingest_log import FAILED, OK, SKIPPED, STEPS
 from tofg_data.ingest.run import IngestConfig, ingest
 from tofg_data.nuplan.log_db import LogDB
-from tofg_data.nuplan.map_reader import read_map
+from tofg_data.nuplan.map_reader import map_gpkg_path, read_map
 
 SOURCE_COUNTS = {"frames": "lidar_pc", "ego_poses": "ego_pose", "boxes": "lidar_box", "tracks": "track",
                  "scenes": "scene", "traffic_lights": "traffic_light_status", "tags": "scenario_tag", "logs": "log"}
@@ -108,6 +108,17 @@ def test_a_second_map_of_a_location_is_refused_before_its_logs_are_written(exact
     assert not list(out.rglob(f"log={noisy_world.logs[0].stem}"))
 
 
+def test_a_first_run_hashes_each_source_once_and_each_map_once(exact_world, tmp_path, monkeypatch):
+    # maps are large (real ones: hundreds of MB); logs are checked against a map already in the
+    # folder, and in a fresh folder there is none to hash
+    hashed = []
+    digest = hashlib.file_digest
+    monkeypatch.setattr(hashlib, "file_digest", lambda f, name: hashed.append(Path(f.name)) or digest(f, name))
+    summary = ingest([exact_world.root], exact_world.maps, tmp_path / "scenes")
+    maps = {map_gpkg_path(exact_world.maps, o.location) for o in summary.outcomes}
+    assert sorted(hashed) == sorted([*exact_world.logs, *maps])
+
+
 @pytest.mark.parametrize("workers", [1, 2])
 def test_progress_is_reported_step_by_step_for_every_log(exact_world, tmp_path, workers):
     events = []
@@ -163,6 +174,27 @@ def test_a_bad_log_among_good_ones_is_reported_and_the_rest_go_on(exact_world, t
     assert by_log[bad.stem].status == FAILED and by_log[bad.stem].table == "ego_pose"
     assert [by_log[p.stem].status for p in exact_world.logs] == [SKIPPED] * len(exact_world.logs)
     assert not list(out.rglob(f"log={bad.stem}")) and not (out / "_logs" / f"{bad.stem}.json").exists()
+
+
+@pytest.mark.parametrize("also_bad_tags", [False, True], ids=["boxes", "boxes-and-tags"])
+def test_bad_boxes_read_beside_the_rest_are_reported_in_a_fixed_order(exact_world, tmp_path, also_bad_tags):
+    # lidar_box is read on a thread of its own; an error of the other tables still comes first
+    (log,) = _copies(exact_world, tmp_path / "logs", 1)
+    con = sqlite3.connect(log)
+    (box,) = con.execute("SELECT hex(token) FROM lidar_box WHERE rowid = 11").fetchone()
+    con.execute("UPDATE lidar_box SET yaw = NULL WHERE rowid = 11")
+    if also_bad_tags:
+        con.execute("UPDATE scenario_tag SET lidar_pc_token = x'0000000000000000' WHERE rowid = 1")
+    con.commit()
+    con.close()
+    out = tmp_path / "scenes"
+    (outcome,) = ingest([log], exact_world.maps, out).outcomes
+    assert outcome.status == FAILED
+    if also_bad_tags:
+        assert (outcome.table, outcome.column) == ("scenario_tag", "lidar_pc_token")
+    else:
+        assert (outcome.table, outcome.column, outcome.row) == ("lidar_box", "yaw", box.lower())
+    assert not list(out.rglob("*.parquet")) and not (out / "_staging").exists()
 
 
 def test_fail_fast_stops_at_the_first_bad_log(exact_world, tmp_path):

@@ -124,6 +124,17 @@ def test_boxes_tracks_categories(base):
     assert first_car["next_token"].to_list()[:-1] == first_car["token"].to_list()[1:]
 
 
+def test_boxes_read_the_asked_columns_and_always_the_validated_ones(base):
+    with LogDB(base) as db:
+        every = db.boxes()
+        some = db.boxes(["vx", "token"])
+        with pytest.raises(ValueError, match="table lidar_box has no column 'speed'"):
+            db.boxes(["speed"])
+    assert some.columns == ["token", "lidar_pc_token", "track_token", "x", "y", "width", "length", "height", "vx",
+                            "yaw", "category"]
+    assert some.equals(every.select(some.columns))
+
+
 def test_scenes_tags_lights_cameras(base):
     with LogDB(base) as db:
         scenes = db.scenes()
@@ -691,6 +702,30 @@ CASES = [
         "unknown map name '9.15.1915'",
     ),
 ]
+
+
+@pytest.mark.parametrize(
+    ("value", "storage"), [("abcdefgh", "TEXT"), (7, "INTEGER"), (1.5, "REAL")], ids=["text", "integer", "real"]
+)
+def test_a_token_of_another_storage_class_is_found_beside_nulls(bad, value, storage):
+    # rows 2 and 3 of agent_track_token are NULL: the per-row flag is NULL there, 1 on row 4
+    path = bad(fx.set_value, "scenario_tag", "agent_track_token", 4, value)
+    with pytest.raises(NuPlanFormatError) as info:
+        with LogDB(path) as db:
+            db.scenario_tags()
+    err = info.value
+    assert (err.table, err.column, err.row) == ("scenario_tag", "agent_track_token", tok("scenario_tag", 4))
+    assert f"is stored as {storage}, expected an 8-byte BLOB" in err.reason
+
+
+def test_duplicate_tokens_are_found_when_no_index_keeps_the_key_unique(bad):
+    # a UNIQUE index on (token, name) does not make the token unique: the check must still run
+    path = bad(fx.relaxed_copy, "category", "CREATE UNIQUE INDEX token_name ON category (token, name)",
+               "INSERT INTO category SELECT token, 'other', description FROM category WHERE rowid = 3")
+    with pytest.raises(NuPlanFormatError, match="duplicate token") as info:
+        with LogDB(path) as db:
+            db.categories()
+    assert (info.value.table, info.value.row) == ("category", tok("category", 3))
 
 
 @pytest.mark.parametrize("case", CASES, ids=[c[0] for c in CASES])

@@ -64,15 +64,18 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def check_map(out: Path, maps_root: Path, map_name: str, force: bool) -> tuple[Path, Fingerprint, dict | None]:
+def check_map(out: Path, maps_root: Path, map_name: str, force: bool) -> tuple[Path, Fingerprint | None, dict | None]:
     """The map's gpkg, its fingerprint and the scenes folder's map marker; refuses a gpkg other
     than the one already in ``out`` for this location (its logs were matched to that one)
-    unless ``force``. Unchanged size and mtime skip re-hashing a large map on every run."""
+    unless ``force``. Unchanged size and mtime skip re-hashing a large map on every run; with no
+    map in ``out`` yet there is nothing to compare and nothing is hashed (fingerprint None)."""
     gpkg = map_gpkg_path(maps_root, map_name)
     marker = layout.read_marker(out, f"map.{map_name}")
-    known = Fingerprint.from_json(marker["fingerprint"]) if marker else None
+    if marker is None:
+        return gpkg, None, None
+    known = Fingerprint.from_json(marker["fingerprint"])
     fp = fingerprint(gpkg, known)
-    if known is not None and not fp.same_content(known) and not force:
+    if not fp.same_content(known) and not force:
         raise NuPlanFormatError(gpkg, f"{out} already holds another map of {map_name} (a different gpkg); "
                                       "ingest logs of this maps root into another --out, or pass --force")
     return gpkg, fp, marker

@@ -13,7 +13,7 @@ from tofg_data.executors import make_executor
 from tofg_data.executors.progress import ProgressCallback, progress_queue
 from tofg_data.ingest import layout
 from tofg_data.ingest import scene_schema as S
-from tofg_data.ingest.fingerprint import Fingerprint
+from tofg_data.ingest.fingerprint import Fingerprint, fingerprint
 from tofg_data.ingest.ingest_log import FAILED, OK, SKIPPED, LogJob, LogOutcome, check_map, ingest_log
 from tofg_data.ingest.scene_tables import map_scene_tables
 from tofg_data.nuplan.errors import NuPlanFormatError
@@ -74,7 +74,8 @@ def find_logs(inputs: Sequence[Path]) -> list[Path]:
 def _ingest_map(maps_root: Path, out: Path, map_name: str, force: bool) -> None:
     """Write one map's scene tables unless already written from the same gpkg content (one map
     per location in a scenes folder: see ``check_map``)."""
-    _, fp, marker = check_map(out, maps_root, map_name, force)
+    gpkg, fp, marker = check_map(out, maps_root, map_name, force)
+    fp = fp or fingerprint(gpkg)
     folder = out / layout.MAPS / f"location={map_name}"
     if marker and Fingerprint.from_json(marker["fingerprint"]).same_content(fp) and \
             marker.get("format_version") == S.INGEST_FORMAT_VERSION and not force and \
