@@ -90,7 +90,8 @@ def main() -> None:
           f"{out_mb:.0f} MB of Parquet")
     scan_wall, scan_cpu = best["scan"]
     print("| | wall s | CPU s | k rows/s | wall ratio | CPU ratio |\n|---|---|---|---|---|---|")
-    for name, label in (("scan", "raw ADBC scan, every column"), ("scan_read", "raw ADBC scan, the columns ingest reads"),
+    for name, label in (("scan", "raw ADBC scan, every column"),
+                        ("scan_read", "raw ADBC scan, the columns ingest reads"),
                         ("ingest", "ingest, 1 worker (read, validate, transform, write)")):
         wall, cpu = best[name]
         print(f"| {label} | {wall:.2f} | {cpu:.2f} | {rows / wall / 1e3:.0f} | {scan_wall / wall:.2f} | "
