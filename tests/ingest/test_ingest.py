@@ -109,7 +109,7 @@ def test_a_second_map_of_a_location_is_refused_before_its_logs_are_written(exact
 
 
 def test_a_first_run_hashes_each_source_once_and_each_map_once(exact_world, tmp_path, monkeypatch):
-    # maps are large (real ones: hundreds of MB); logs are checked against a map already in the
+    # maps are large (nuPlan's four: a 972 MB archive); logs are checked against a map already in the
     # folder, and in a fresh folder there is none to hash
     hashed = []
     digest = hashlib.file_digest
