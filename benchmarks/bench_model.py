@@ -25,10 +25,8 @@ from dataclasses import replace
 from pathlib import Path
 
 import torch
+from bench_world import random_anchor_world
 
-from tofg_data.ingest.run import ingest
-from tofg_data.mining.mine import MineConfig, mine
-from tofg_data.synth.generate import LOGS_DIR, MAPS_DIR, SynthConfig, generate
 from tofg_data.tofg.config import PRESETS
 from tofg_data.tofg.scenario_samples import ScenarioSampler
 from tofg_model.data.batch import TofgBatch, collate
@@ -120,10 +118,7 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
-        generate(root / "world", SynthConfig(logs=args.logs, duration_s=args.duration_s, seed=11,
-                                             locations=("us-nv-las-vegas-strip", "sg-one-north")))
-        ingest([root / "world" / LOGS_DIR], root / "world" / MAPS_DIR, root / "scenes")
-        scenarios = mine(root / "scenes", MineConfig(kind="random", spacing_s=1.0, seed=0)).scenarios
+        scenes, scenarios = random_anchor_world(root, args.logs, args.duration_s, seed=11)
         rows = scenarios.sample(n=max(BATCHES), seed=0).sort(["log", "anchor_timestamp_us"]).to_dicts()
         print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; model config {args.config}: "
               f"{count_parameters(TofgGat(base)):,} parameters (default {count_parameters(TofgGat()):,}, "
@@ -133,7 +128,7 @@ def main() -> None:
               "| infer ms / sample | direct / this: b=3, b=16, infer |")
         print("|---|---|---|---|---|---|---|---|---|")
         for preset_name in ("fast", "paper"):
-            sampler = ScenarioSampler(root / "scenes", PRESETS[preset_name])
+            sampler = ScenarioSampler(scenes, PRESETS[preset_name])
             samples = [sampler.build(row) for row in rows]
             nodes = statistics.mean(len(s["node_features"]) for s in samples)
             edges = statistics.mean(s["edge_index"].shape[1] for s in samples)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Collection, Sequence
 from pathlib import Path
 
 import typer
@@ -29,6 +30,14 @@ LOCATION_NAMES = ", ".join(loc.map_name for loc in LOCATIONS)
 def _error(message: object) -> None:
     """An error line; the message is printed as text (paths and reasons may hold brackets)."""
     console.print(f"[red]error:[/red] {escape(str(message))}")
+
+
+def _table(title: str, columns: Sequence[str], text: Collection[str] = ()) -> Table:
+    """A summary table: the ``text`` columns left-aligned, the numbers right-aligned."""
+    table = Table(title=title)
+    for col in columns:
+        table.add_column(col, justify="left" if col in text else "right")
+    return table
 
 
 class _LogBars:
@@ -61,10 +70,9 @@ class _LogBars:
 def _print_reports(db_paths: list[Path], maps_root: Path | None) -> None:
     from tofg_data.synth.report import log_reports
 
-    table = Table(title="per log")
-    for col in ("log", "location", "duration s", "objects/frame (max)", "vehicles/frame", "ego m/s",
-                "vehicles m/s", "ego LC/h", "others LC/h", "ego intersections", "lights g/y/r/u", "DB MB"):
-        table.add_column(col, justify="left" if col in ("log", "location") else "right")
+    table = _table("per log", ("log", "location", "duration s", "objects/frame (max)", "vehicles/frame", "ego m/s",
+                               "vehicles m/s", "ego LC/h", "others LC/h", "ego intersections", "lights g/y/r/u",
+                               "DB MB"), text=("log", "location"))
 
     def opt(v: float | int | None, fmt: str) -> str:
         return "-" if v is None else format(v, fmt)
@@ -242,9 +250,8 @@ def ingest(
                               f"{escape(str(o.reason))}")
 
         summary = run_ingest(inputs, maps, out, config, on_log_done=done, on_progress=bars.step)
-    table = Table(title=f"ingest into {out}")
-    for col in ("logs ok", "skipped", "failed", *summary.rows().keys(), "seconds", "peak RSS MB/worker"):
-        table.add_column(col, justify="right")
+    table = _table(f"ingest into {out}", ("logs ok", "skipped", "failed", *summary.rows().keys(), "seconds",
+                                          "peak RSS MB/worker"))
     peak = max((o.peak_rss_mb for o in summary.outcomes), default=0.0)
     table.add_row(str(summary.count("ok")), str(summary.count("skipped")), str(summary.count(FAILED)),
                   *(f"{v:,}" for v in summary.rows().values()), f"{summary.seconds:.1f}", f"{peak:.0f}")
@@ -285,9 +292,8 @@ def mine(
         _error(exc)
         raise typer.Exit(2) from None
     write_scenarios(result.scenarios, out)
-    table = Table(title=f"{result.scenarios.height} scenarios -> {out}")
-    for col in ("location", "kind", "scenarios"):
-        table.add_column(col, justify="right" if col == "scenarios" else "left")
+    table = _table(f"{result.scenarios.height} scenarios -> {out}", ("location", "kind", "scenarios"),
+                   text=("location", "kind"))
     for row in result.scenarios.group_by(["location", "kind"]).len().sort(["location", "kind"]).iter_rows():
         table.add_row(*map(str, row))
     console.print(table)
@@ -321,16 +327,14 @@ def split(
         _error(exc)
         raise typer.Exit(2) from None
     unit = "logs" if group_by == "log" else "scenarios"
-    table = Table(title=f"{report.scenarios} scenarios in {report.groups} {unit} -> {out or scenarios}")
-    for col in ("split", "target", unit, "scenarios", f"share of {unit}", "share of scenarios"):
-        table.add_column(col, justify="left" if col == "split" else "right")
+    table = _table(f"{report.scenarios} scenarios in {report.groups} {unit} -> {out or scenarios}",
+                   ("split", "target", unit, "scenarios", f"share of {unit}", "share of scenarios"), text=("split",))
     for sh in report.splits:
         table.add_row(sh.split, f"{sh.target:.2f}", str(sh.groups), str(sh.scenarios), f"{sh.group_ratio:.3f}",
                       f"{sh.scenario_ratio:.3f}")
     console.print(table)
-    strata = Table(title="per stratum")
-    for col in ("location", "kind", *(f"{s} {unit}" for s in SPLITS), "deviation"):
-        strata.add_column(col, justify="left" if col in ("location", "kind") else "right")
+    strata = _table("per stratum", ("location", "kind", *(f"{s} {unit}" for s in SPLITS), "deviation"),
+                    text=("location", "kind"))
     for st in report.strata:
         strata.add_row(st.location, st.kind, *map(str, st.groups), f"{st.deviation:.2f}")
     console.print(strata)
@@ -412,9 +416,8 @@ def build(
             progress.stop()
             _error(exc)
             raise typer.Exit(2) from None
-    table = Table(title=f"shards -> {out} ({summary.samples_per_shard} samples per shard, {summary.seconds:.1f} s)")
-    for col in ("split", "shards", "built", "skipped", "samples", "failed", "MB", "KB/sample"):
-        table.add_column(col, justify="left" if col == "split" else "right")
+    table = _table(f"shards -> {out} ({summary.samples_per_shard} samples per shard, {summary.seconds:.1f} s)",
+                   ("split", "shards", "built", "skipped", "samples", "failed", "MB", "KB/sample"), text=("split",))
     for split in build_config.splits:
         rows = [r for r in summary.shards if r.split == split]
         if not rows:
@@ -467,10 +470,9 @@ def inspect_cmd(
         _error(exc)
         raise typer.Exit(1) from None
     m = report.manifest
-    table = Table(title=f"{report.location}")
-    for col in ("split", "shards", "samples", "failed", "KB/sample", "kinds (scanned)", "nodes/frame mean|med|max",
-                "edges mean|med|max"):
-        table.add_column(col, justify="left" if col in ("split", "kinds (scanned)") else "right")
+    table = _table(report.location, ("split", "shards", "samples", "failed", "KB/sample", "kinds (scanned)",
+                                     "nodes/frame mean|med|max", "edges mean|med|max"),
+                   text=("split", "kinds (scanned)"))
     for s in report.splits:
         table.add_row(s.split, str(s.shards), f"{s.samples:,}", str(s.failures), f"{s.bytes / max(s.samples, 1) / 1e3:.1f}",
                       ", ".join(f"{k} {v}" for k, v in s.kinds.items()) + f" ({s.scanned})",

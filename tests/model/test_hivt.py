@@ -166,13 +166,8 @@ def test_history_length_is_checked(samples):
         Hivt(HivtConfig(**{**TINY, "history_steps": 6}))(batch)
 
 
-def test_config_round_trip_and_validation():
-    config = HivtConfig(**TINY)
-    assert HivtConfig.from_dict(config.to_dict()) == config
-    assert Hivt(config).config == config
-    assert NAME == "hivt"
-    with pytest.raises(ValueError, match="unknown HiVT config keys: layers"):
-        HivtConfig.from_dict({"layers": 3})
+def test_config_validation():  # round trips of every model: test_registry.py
+    assert NAME == "hivt" and Hivt(HivtConfig(**TINY)).config == HivtConfig(**TINY)
     with pytest.raises(ValueError, match="not divisible"):
         HivtConfig(hidden=30, heads=8)
     with pytest.raises(ValueError, match="dropout"):

@@ -270,8 +270,6 @@ def test_configs_and_the_two_registry_names():
     # a saved config rebuilds the same model under either name
     saved = json.loads(json.dumps(model.config.to_dict()))
     assert LaneGcnConfig.from_dict(saved) == model.config == BUILDERS[NAME](saved).config
-    with pytest.raises(ValueError, match="unknown LaneGCN config keys: widht"):
-        BUILDERS[NAME]({"widht": 3})
     with pytest.raises(ValueError, match="fusion_order"):
         LaneGcnConfig(fusion_order=("a2l", "m2m"))
     with pytest.raises(ValueError, match="lane_scales"):

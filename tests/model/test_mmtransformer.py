@@ -113,13 +113,8 @@ def test_padding_and_masked_attention_by_hand():
     assert torch.isfinite(out).all()
 
 
-def test_config_round_trip_and_validation():
-    config = MmTransformerConfig(**TINY)
-    assert MmTransformerConfig.from_dict(config.to_dict()) == config
-    assert MmTransformer(config).config == config
-    assert NAME == "mmtransformer"
-    with pytest.raises(ValueError, match="unknown mmTransformer config keys: modes"):
-        MmTransformerConfig.from_dict({"modes": 6})
+def test_config_validation():  # round trips of every model: test_registry.py
+    assert NAME == "mmtransformer" and MmTransformer(MmTransformerConfig(**TINY)).config == MmTransformerConfig(**TINY)
     with pytest.raises(ValueError, match="not divisible"):
         MmTransformerConfig(hidden=30, heads=4)
     with pytest.raises(ValueError, match="proposals must be an int >= 1"):

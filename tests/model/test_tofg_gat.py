@@ -64,10 +64,6 @@ def test_registry_builds_tofg_gat_from_config_dicts():
     assert isinstance(model, TofgGat) and model.config == TofgGatConfig(**TINY)
     assert build_model("tofg-gat").config == TofgGatConfig()
     assert TofgGatConfig.from_dict(PAPER_542K.to_dict()) == PAPER_542K
-    with pytest.raises(ValueError, match="unknown model"):
-        build_model("gat")
-    with pytest.raises(ValueError, match="unknown TOFG-GAT config keys: widht"):
-        build_model("tofg-gat", {"widht": 3})
     with pytest.raises(ValueError, match="not divisible"):
         TofgGatConfig(hidden=30, heads=4)
     with pytest.raises(ValueError, match="graph_impl"):
