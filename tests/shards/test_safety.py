@@ -246,6 +246,18 @@ def test_absurd_records_refused_naming_shard_sample_and_tensor(tmp_path, record,
     assert peak < path.stat().st_size + (64 << 10)
 
 
+def test_heads_already_seen_valid_do_not_skip_the_checks_around_them():
+    # the decoder caches validated tensor heads by their bytes: warm it with the heads of the
+    # records above, then every one of them must still be refused for what it is
+    for warm in (tensor(b"a", F4, (), bytes(4)), tensor(b"a", F4, (3,), bytes(12)), tensor(b"a", F4, (1,), bytes(4)),
+                 tensor(b"a", F4, (2,), bytes(8)), tensor(b"a", 1, (3,), b"\x01\x00\x01")):
+        decode_sample(head(1) + warm, where="warm")
+    for record, message in ABSURD:
+        with pytest.raises(ShardFormatError) as info:
+            decode_sample(record, where="rec", sample=4)
+        assert message in str(info.value)
+
+
 def test_frames_that_are_not_what_the_index_says_refused(tmp_path):
     record = encode_sample({"a": np.arange(50.0)})
     frame = compressor().compress(record)

@@ -12,7 +12,7 @@ import math
 import struct
 import threading
 import zlib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,8 +42,10 @@ _SAMPLE_HEAD = struct.Struct("<II")  # tensor count, reserved (0)
 _TENSOR_HEAD = struct.Struct("<BBBB")  # name length, dtype code, ndim, reserved (0)
 _ZEROS = bytes(8)
 _SHAPES = [struct.Struct(f"<{k}Q") for k in range(9)]  # shape of an ndim-k tensor
-_NAMES: dict[bytes, str] = {}  # tensor names already validated (samples repeat the same few)
-_MAX_CACHED_NAMES = 4096
+# tensor heads already validated, keyed by their bytes (head, name and the name's padding); samples
+# repeat the same few, so after the first sample a head costs one dict lookup
+_HEADS: dict[bytes, tuple[str, np.dtype, struct.Struct, bool]] = {}
+_MAX_CACHED_HEADS = 4096
 
 # dtype code -> little-endian dtype; codes are part of the format, never renumber them
 DTYPES: dict[int, np.dtype] = {
@@ -108,6 +110,33 @@ def encode_sample(sample: Mapping[str, np.ndarray]) -> bytes:
     return b"".join(parts)
 
 
+def _check_head(mv: memoryview, pos: int, n: int, t: int,
+                fail: Callable[[str], ShardFormatError]) -> tuple[str, np.dtype, struct.Struct, bool]:
+    """Validate the head of tensor ``t`` at ``pos``: (name, dtype, the Struct of its shape, whether
+    bool)."""
+    name_len, code, ndim, reserved = _TENSOR_HEAD.unpack_from(mv, pos)
+    if not 0 < name_len <= MAX_NAME_LEN:
+        raise fail(f"tensor {t}: name length {name_len}; must be 1 to {MAX_NAME_LEN}")
+    dtype = DTYPES.get(code)
+    if dtype is None:
+        raise fail(f"tensor {t}: unknown dtype code {code}")
+    if ndim > MAX_NDIM:
+        raise fail(f"tensor {t}: ndim {ndim}; at most {MAX_NDIM}")
+    if reserved:
+        raise fail(f"tensor {t}: reserved byte is {reserved}, not 0")
+    name_end = pos + _TENSOR_HEAD.size + name_len
+    shape_at = (name_end + 7) & ~7
+    if shape_at + 8 * ndim > n:
+        raise fail(f"tensor {t}: record ends at byte {n} inside the name or shape")
+    raw_name = mv[pos + _TENSOR_HEAD.size:name_end].tobytes()
+    name = raw_name.decode("latin-1")
+    if not _is_name(name):
+        raise fail(f"tensor {t}: name {raw_name!r} is not an ASCII identifier")
+    if any(mv[name_end:shape_at]):
+        raise fail(f"tensor {t} ({name!r}): padding after the name is not zero")
+    return name, dtype, _SHAPES[ndim], code == 1
+
+
 def decode_sample(data: bytes | bytearray | memoryview, *, where: str,
                   sample: int | None = None) -> dict[str, np.ndarray]:
     """Parse one uncompressed sample record (``encode_sample``'s output) into a dict of arrays in
@@ -132,54 +161,42 @@ def decode_sample(data: bytes | bytearray | memoryview, *, where: str,
         raise fail(f"record claims {count} tensors; at most {MAX_TENSORS}")
     out: dict[str, np.ndarray] = {}
     pos = _SAMPLE_HEAD.size
-    # this loop runs once per tensor of every sample read: memoryview slices, cached Structs and
-    # validated names keep it to about a microsecond and a half per tensor
+    # this loop runs once per tensor of every sample read: a cached head and memoryview slices
+    # keep it to about 2 us per tensor, half of it the np.ndarray itself
     for t in range(count):
         if pos + _TENSOR_HEAD.size > n:
             raise fail(f"tensor {t}: record ends at byte {n} inside the tensor head")
-        name_len, code, ndim, reserved = _TENSOR_HEAD.unpack_from(mv, pos)
-        if not 0 < name_len <= MAX_NAME_LEN:
-            raise fail(f"tensor {t}: name length {name_len}; must be 1 to {MAX_NAME_LEN}")
-        dtype = DTYPES.get(code)
-        if dtype is None:
-            raise fail(f"tensor {t}: unknown dtype code {code}")
-        if ndim > MAX_NDIM:
-            raise fail(f"tensor {t}: ndim {ndim}; at most {MAX_NDIM}")
-        if reserved:
-            raise fail(f"tensor {t}: reserved byte is {reserved}, not 0")
-        name_end = pos + _TENSOR_HEAD.size + name_len
-        shape_at = (name_end + 7) & ~7
-        data_at = shape_at + 8 * ndim
-        if data_at > n:
-            raise fail(f"tensor {t}: record ends at byte {n} inside the name or shape")
-        raw_name = bytes(mv[pos + _TENSOR_HEAD.size:name_end])
-        name = _NAMES.get(raw_name)
-        if name is None:  # first sight of this name: validate once, then remember it
-            name = raw_name.decode("latin-1")
-            if not _is_name(name):
-                raise fail(f"tensor {t}: name {raw_name!r} is not an ASCII identifier")
-            if len(_NAMES) < _MAX_CACHED_NAMES:
-                _NAMES[raw_name] = name
-        if name in out:
-            raise fail(f"tensor {t}: name {name!r} appears twice")
-        if any(mv[name_end:shape_at]):
-            raise fail(f"tensor {t} ({name!r}): padding after the name is not zero")
-        shape = _SHAPES[ndim].unpack_from(mv, shape_at)
+        shape_at = (pos + _TENSOR_HEAD.size + mv[pos] + 7) & ~7  # mv[pos]: the name length
+        key = mv[pos:shape_at].tobytes()
+        head = _HEADS.get(key)
+        if head is None:  # first sight of this head: validate it whole, then remember it
+            head = _check_head(mv, pos, n, t, fail)
+            if len(_HEADS) < _MAX_CACHED_HEADS:
+                _HEADS[key] = head
+        name, dtype, shape_of, is_bool = head
+        try:
+            shape = shape_of.unpack_from(mv, shape_at)
+        except struct.error:
+            raise fail(f"tensor {t}: record ends at byte {n} inside the name or shape") from None
+        data_at = shape_at + shape_of.size
         count_items = math.prod(shape)
         # a non-empty tensor bounds every dimension by the bytes left; an empty one is checked alone
-        if count_items == 0 and ndim and max(shape) > MAX_SAMPLE_BYTES:
+        if not count_items and shape and max(shape) > MAX_SAMPLE_BYTES:
             raise fail(f"tensor {t} ({name!r}): absurd shape {shape}")
         end = data_at + count_items * dtype.itemsize
         if end > n:
             raise fail(f"tensor {t} ({name!r}): shape {shape} of {dtype.name} needs {end - data_at} bytes, "
                        f"only {n - data_at} left in the record")
         pos = (end + 7) & ~7
-        if pos > n or any(mv[end:pos]):
+        # a slice cut short by the end of the record differs from the zeros too
+        if pos != end and mv[end:pos] != _ZEROS[:pos - end]:
             raise fail(f"tensor {t} ({name!r}): padding after the data is missing or not zero")
-        arr = np.ndarray(shape, dtype, buffer=buf, offset=data_at)
-        if code == 1 and count_items and arr.view(np.uint8).max() > 1:
+        if name in out:
+            raise fail(f"tensor {t}: name {name!r} appears twice")
+        # bools must be 0 or 1: what remains of their bytes once those two are deleted
+        if is_bool and mv[data_at:end].tobytes().translate(None, b"\x00\x01"):
             raise fail(f"tensor {t} ({name!r}): bool values other than 0 and 1")
-        out[name] = arr
+        out[name] = np.ndarray(shape, dtype, buffer=mv, offset=data_at)
     if pos != n:
         raise fail(f"{n - pos} bytes after the last tensor")
     return out
