@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -102,19 +103,25 @@ def ingest(inputs: Sequence[Path], maps_root: Path, out: Path, config: IngestCon
     out.mkdir(parents=True, exist_ok=True)
     layout.clean_stale_staging(out)
     outcomes = []
+    maps: dict[str, Future[None]] = {}
     executor = make_executor(config.executor, config.workers, config.address)
-    with progress_queue(config.executor == "local", config.workers, on_progress) as progress:
+    # a location's map is written (on a thread of this process) as soon as one of its logs is in,
+    # while the workers go on with the other logs
+    with progress_queue(config.executor == "local", config.workers, on_progress) as progress, \
+            ThreadPoolExecutor(max_workers=1) as map_writer:
         jobs = [LogJob(p, maps_root, out, config.force, progress) for p in logs]
         for outcome in executor.map_unordered(ingest_log, jobs):
             outcomes.append(outcome)
             if on_log_done:
                 on_log_done(outcome)
+            if outcome.status in (OK, SKIPPED) and outcome.location and outcome.location not in maps:
+                maps[outcome.location] = map_writer.submit(_ingest_map, maps_root, out, outcome.location, config.force)
             if outcome.status == FAILED and not config.keep_going:
                 break
     map_failures = []
-    for name in sorted({o.location for o in outcomes if o.status in (OK, SKIPPED) and o.location}):
+    for name in sorted(maps):
         try:
-            _ingest_map(maps_root, out, name, config.force)
+            maps[name].result()
         except NuPlanFormatError as exc:
             map_failures.append((name, str(exc)))
     layout.clean_stale_staging(out)
