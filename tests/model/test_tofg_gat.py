@@ -120,16 +120,20 @@ def test_a_batch_equals_its_samples_run_alone(samples):
 
 @pytest.mark.parametrize("edge_types", [False, True])
 def test_optimised_graph_layer_equals_the_direct_formula(samples, edge_types):
-    """Whole model, one state dict, three ways: outputs and every parameter's gradient agree."""
+    """Whole model, one state dict, four ways: outputs and every parameter's gradient agree."""
     batch = as_dtype(collate(samples[:2]))
     results = {}
-    for impl, recompute in (("direct", False), ("optimised", False), ("optimised", True)):
-        model = tiny_model(edge_types=edge_types, graph_impl=impl, recompute_edges=recompute, edge_chunk=5000)
+    variants = {"direct": {"graph_impl": "direct"},
+                "torch, edges kept": {"edge_kernel": "torch", "recompute_edges": False},
+                "torch, recomputed": {"edge_kernel": "torch", "edge_chunk": 5000},
+                "fused": {"edge_kernel": "fused"}}
+    for key, overrides in variants.items():
+        model = tiny_model(edge_types=edge_types, **overrides)
         pred = model(batch)
         imitation_loss(pred, batch.target).backward()
-        results[impl, recompute] = pred, {n: p.grad for n, p in model.named_parameters()}
-    reference_pred, reference_grads = results["direct", False]
-    for key in (("optimised", False), ("optimised", True)):
+        results[key] = pred, {n: p.grad for n, p in model.named_parameters()}
+    reference_pred, reference_grads = results["direct"]
+    for key in variants:
         pred, grads = results[key]
         torch.testing.assert_close(pred, reference_pred, rtol=0, atol=1e-9)
         for name, grad in grads.items():
@@ -138,8 +142,8 @@ def test_optimised_graph_layer_equals_the_direct_formula(samples, edge_types):
 
 def test_graph_layer_by_hand():
     """Two nodes, one edge 0 -> 1, D = 2, identity-ish weights: the formula evaluated by hand."""
-    for impl in ("direct", "optimised"):
-        layer = TofgGraphLayer(2, len(EdgeType), impl=impl).double()
+    for impl, kernel in (("direct", "torch"), ("optimised", "torch"), ("optimised", "fused")):
+        layer = TofgGraphLayer(2, len(EdgeType), impl=impl, edge_kernel=kernel).double()
         with torch.no_grad():
             layer.w1.weight.copy_(torch.tensor([[1.0, 0, 0, 0], [0, 0, 0, 1.0]]))  # z = (h_i[0], h_j[1])
             layer.w1.bias.zero_()

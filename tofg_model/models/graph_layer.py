@@ -19,11 +19,20 @@ over groups of rows used by the model's cross-attention.
 
 from __future__ import annotations
 
+import warnings
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from tofg_model.models import edge_kernel
+from tofg_model.models.edge_kernel import EdgeGroups, group_edges
+
 GRAPH_IMPLS = ("optimised", "direct")
+EDGE_KERNELS = ("auto", "fused", "torch")
+# the torch form's edges per chunk when the config leaves it open: on CPU chunks of 8 MB stay in
+# cache and reuse heap memory (README.md); on a GPU each chunk costs kernel launches, so fewer, larger
+EDGE_CHUNK = {"cpu": 16384, "cuda": 1 << 20}
 
 
 def segment_softmax(logits: Tensor, segment: Tensor, num_segments: int) -> Tensor:
@@ -99,6 +108,51 @@ class _EdgePhiSum(torch.autograd.Function):
         return grad_a, grad_c, grad_t, None, None, None, grad_w, grad_b, None, None
 
 
+class _FusedEdgePhiSum(torch.autograd.Function):
+    """``s_i`` as ``_EdgePhiSum`` computes it, by the fused CPU kernel (``edge_kernel.py``): one pass
+    over each receiver's edges, nothing per edge kept, backward recomputed the same way."""
+
+    @staticmethod
+    def forward(ctx, ac: Tensor, table: Tensor | None, weight: Tensor, bias: Tensor, groups: EdgeGroups,
+                eps: float) -> Tensor:
+        ctx.save_for_backward(ac, table, weight, bias)
+        ctx.groups, ctx.eps = groups, eps
+        return edge_kernel.phi_sum_forward(ac, table, groups, weight, bias, eps)
+
+    @staticmethod
+    def backward(ctx, grad_out: Tensor):
+        ac, table, weight, bias = ctx.saved_tensors
+        grad_ac, grad_t, grad_w, grad_b = edge_kernel.phi_sum_backward(ac, table, ctx.groups, weight, bias, ctx.eps,
+                                                                       grad_out)
+        return grad_ac, grad_t, grad_w, grad_b, None, None
+
+
+_warned_fallback = False
+
+
+def use_fused_kernel(choice: str, h: Tensor) -> bool:
+    """Whether the layer runs the fused kernel for ``h``: "fused" requires it (CPU, float32 or
+    float64, a C compiler); "auto" takes it where it applies and otherwise the torch form, warning
+    once if the kernel could not be built; "torch" never."""
+    global _warned_fallback
+    if choice == "torch":
+        return False
+    applies = h.device.type == "cpu" and h.dtype in edge_kernel.DTYPES
+    if choice == "fused":
+        if not applies:
+            raise ValueError(f"edge_kernel 'fused' runs on CPU float32 / float64 tensors, got {h.device} {h.dtype}")
+        if not edge_kernel.available():
+            raise RuntimeError(f"edge_kernel 'fused': {edge_kernel.unavailable_reason()}")
+        return True
+    if applies and not edge_kernel.available():
+        if not _warned_fallback:
+            warnings.warn(f"TOFG graph layer: the fused edge kernel is unavailable "
+                          f"({edge_kernel.unavailable_reason()}); using the torch form, which is slower")
+            _warned_fallback = True
+        return False
+    return applies
+
+
 class TofgGraphLayer(nn.Module):
     """One residual TOFG graph layer of width ``hidden``.
 
@@ -109,23 +163,29 @@ class TofgGraphLayer(nn.Module):
     added in-degree times, in both forms alike."""
 
     def __init__(self, hidden: int, num_edge_types: int, edge_types: bool = False, impl: str = "optimised",
-                 recompute_edges: bool = True, edge_chunk: int = 16384) -> None:
+                 recompute_edges: bool = True, edge_chunk: int | None = None, edge_kernel: str = "auto") -> None:
         super().__init__()
         if impl not in GRAPH_IMPLS:
             raise ValueError(f"graph layer impl must be one of {GRAPH_IMPLS}, got {impl!r}")
-        if edge_chunk < 1:
+        if edge_kernel not in EDGE_KERNELS:
+            raise ValueError(f"graph layer edge_kernel must be one of {EDGE_KERNELS}, got {edge_kernel!r}")
+        if edge_chunk is not None and edge_chunk < 1:
             raise ValueError(f"edge_chunk must be >= 1, got {edge_chunk}")
-        self.hidden, self.impl = hidden, impl
+        self.hidden, self.impl, self.edge_kernel = hidden, impl, edge_kernel
         self.recompute_edges, self.edge_chunk = recompute_edges, edge_chunk
         self.w1 = nn.Linear(2 * hidden, hidden)
         self.norm = nn.LayerNorm(hidden)
         self.w2 = nn.Linear(hidden, hidden)
         self.type_bias = nn.Embedding(num_edge_types, hidden) if edge_types else None
 
-    def forward(self, h: Tensor, edge_index: Tensor, edge_type: Tensor) -> Tensor:
-        """``h`` (N, D), ``edge_index`` (2, E) src -> dst, ``edge_type`` (E,) -> new ``h`` (N, D)."""
+    def forward(self, h: Tensor, edge_index: Tensor, edge_type: Tensor, groups: EdgeGroups | None = None) -> Tensor:
+        """``h`` (N, D), ``edge_index`` (2, E) src -> dst, ``edge_type`` (E,) -> new ``h`` (N, D).
+        ``groups``: the same edges grouped (``group_edges``), for the fused kernel; made here when
+        not given (a model with several layers makes them once)."""
         if self.impl == "direct":
             return self.forward_direct(h, edge_index, edge_type)
+        if use_fused_kernel(self.edge_kernel, h):
+            return self.forward_fused(h, groups if groups is not None else group_edges(edge_index, edge_type, len(h)))
         return self.forward_optimised(h, edge_index, edge_type)
 
     def forward_direct(self, h: Tensor, edge_index: Tensor, edge_type: Tensor) -> Tensor:
@@ -146,11 +206,24 @@ class TofgGraphLayer(nn.Module):
         table = self.type_bias.weight if self.type_bias is not None else None
         # recomputing only saves memory that autograd would keep: without gradients the plain path is faster
         if self.recompute_edges and torch.is_grad_enabled():
+            chunk = self.edge_chunk or EDGE_CHUNK.get(h.device.type, EDGE_CHUNK["cpu"])
             summed = _EdgePhiSum.apply(a, c, table, src, dst, edge_type, self.norm.weight, self.norm.bias,
-                                       self.norm.eps, self.edge_chunk)
+                                       self.norm.eps, chunk)
         else:
             # in place: LayerNorm's backward needs its input, not its output
             phi = self.norm(_pre_activation(a, c, table, src, dst, edge_type)).relu_()
             summed = torch.zeros_like(a).scatter_add(0, dst[:, None].expand_as(phi), phi)
         in_degree = torch.bincount(dst, minlength=h.shape[0]).to(h.dtype)
+        return h + F.linear(summed, self.w2.weight) + in_degree[:, None] * self.w2.bias
+
+    def forward_fused(self, h: Tensor, groups: EdgeGroups) -> Tensor:
+        """The optimised form with its per-edge part in the fused kernel: one (N, 2D) product gives both
+        halves of W1, then one pass per receiver."""
+        d = self.hidden
+        w1 = self.w1.weight
+        # rows of W1's receiver half, then its sender half: [a | c] = h [W1a ; W1b]^T + [b1 | 0]
+        ac = F.linear(h, torch.cat([w1[:, :d], w1[:, d:]]), torch.cat([self.w1.bias, torch.zeros_like(self.w1.bias)]))
+        table = self.type_bias.weight if self.type_bias is not None else None
+        summed = _FusedEdgePhiSum.apply(ac, table, self.norm.weight, self.norm.bias, groups, self.norm.eps)
+        in_degree = groups.in_degree().to(h.dtype)
         return h + F.linear(summed, self.w2.weight) + in_degree[:, None] * self.w2.bias

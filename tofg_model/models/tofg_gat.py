@@ -18,7 +18,8 @@ from tofg_data.tofg.sample import FEATURE, NODE_FEATURES, EdgeType
 from tofg_model.data.batch import TofgBatch
 from tofg_model.models import parameters_by_part
 from tofg_model.models.model_config import ModelConfig
-from tofg_model.models.graph_layer import GRAPH_IMPLS, TofgGraphLayer, segment_softmax
+from tofg_model.models.graph_layer import (EDGE_KERNELS, GRAPH_IMPLS, TofgGraphLayer, group_edges, segment_softmax,
+                                           use_fused_kernel)
 from tofg_model.models.prior import check_output, tofg_prior, trajectory, zero_
 
 
@@ -39,11 +40,15 @@ class TofgGatConfig(ModelConfig):
     future_steps: int = 12
     edge_types: bool = False  # a learned vector per edge type in each graph layer's pre-activation
     graph_impl: str = "optimised"  # or "direct": the per-edge formula, the reference
-    # optimised layer only: run the per-edge part in chunks of edge_chunk edges and recompute them
-    # in backward instead of keeping them: memory O(N D) instead of O(E D), same results, and on
-    # CPU no slower (chunks stay in cache; see README.md). False: plain autograd over all edges.
+    # optimised layer only. edge_kernel: "auto" runs the per-edge part in the fused CPU kernel
+    # (edge_kernel.py) where it applies, else in torch; "fused" requires the kernel, "torch" never
+    # uses it. The torch form: recompute_edges runs the per-edge part in chunks of edge_chunk edges
+    # (None: picked per device, EDGE_CHUNK) and recomputes them in backward instead of keeping them:
+    # memory O(N D) instead of O(E D). False: plain autograd over all edges. All change speed and
+    # memory only, never results (to float rounding) or the state dict.
+    edge_kernel: str = "auto"
     recompute_edges: bool = True
-    edge_chunk: int = 16384
+    edge_chunk: int | None = None
     # fixed input / output scales so that the MLPs see O(1) numbers: node positions and the
     # predicted x, y in units of position_scale_m, flow velocities in units of speed_scale_mps
     position_scale_m: float = 10.0
@@ -54,7 +59,7 @@ class TofgGatConfig(ModelConfig):
 
     def __post_init__(self) -> None:
         counts = ("hidden", "embed_layers", "embed_hidden", "graph_layers", "heads", "decoder_layers",
-                  "decoder_hidden", "future_steps", "edge_chunk")
+                  "decoder_hidden", "future_steps") + (("edge_chunk",) if self.edge_chunk is not None else ())
         for name in counts:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
@@ -65,6 +70,8 @@ class TofgGatConfig(ModelConfig):
             raise ValueError(f"TofgGatConfig: hidden {self.hidden} is not divisible by heads {self.heads}")
         if self.graph_impl not in GRAPH_IMPLS:
             raise ValueError(f"TofgGatConfig.graph_impl must be one of {GRAPH_IMPLS}, got {self.graph_impl!r}")
+        if self.edge_kernel not in EDGE_KERNELS:
+            raise ValueError(f"TofgGatConfig.edge_kernel must be one of {EDGE_KERNELS}, got {self.edge_kernel!r}")
         if not self.position_scale_m > 0 or not self.speed_scale_mps > 0:
             raise ValueError("TofgGatConfig: position_scale_m and speed_scale_mps must be > 0")
         check_output("TofgGatConfig", self.output)
@@ -129,7 +136,7 @@ class TofgGat(nn.Module):
         self.embed = mlp([len(NODE_FEATURES)] + [config.embed_hidden] * (config.embed_layers - 1) + [d])
         self.graph = nn.ModuleList(
             TofgGraphLayer(d, len(EdgeType), config.edge_types, config.graph_impl, config.recompute_edges,
-                           config.edge_chunk)
+                           config.edge_chunk, config.edge_kernel)
             for _ in range(config.graph_layers))
         # the query of a sample whose ego occupies no node at the current frame (e.g. off the map)
         self.no_ego_query = nn.Parameter(torch.zeros(d))
@@ -141,8 +148,11 @@ class TofgGat(nn.Module):
     def encode(self, batch: TofgBatch) -> Tensor:
         """Node embeddings after the graph layers, (N, hidden)."""
         h = self.embed(batch.x * self.feature_scale)
+        groups = None
+        if self.config.graph_impl == "optimised" and use_fused_kernel(self.config.edge_kernel, h):
+            groups = group_edges(batch.edge_index, batch.edge_type, len(h))  # once for all layers
         for layer in self.graph:
-            h = layer(h, batch.edge_index, batch.edge_type)
+            h = layer(h, batch.edge_index, batch.edge_type, groups)
         return h
 
     def ego_query(self, h: Tensor, batch: TofgBatch) -> Tensor:

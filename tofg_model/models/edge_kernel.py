@@ -1,0 +1,274 @@
+"""The fused CPU kernel of the graph layer's per-edge part (``edge_kernel.c``), compiled on first use
+and called through ctypes.
+
+``s_i = sum_{j -> i} relu(layer_norm(a_i + c_j (+ t_type)))`` and its backward run in one pass over
+each receiver's edges (and, for the sender gradient, each sender's), with edges grouped once per batch
+(``EdgeGroups``). Nothing per edge is written to memory, so the layer moves node-sized rows only; the
+eager form materialises six (E, D) tensors per layer on the way. Every output row is summed by one
+call in edge order, and per-block partials are reduced in block order, so the results are the same
+for any number of threads and bit-identical run to run.
+
+Threads: the rows are split into as many ranges as torch has intra-op threads, balanced by edge count,
+and the ranges run on a thread pool; ctypes releases the GIL during each call.
+
+Compilation: ``$CC`` (else ``cc``) with ``-O3 -march=native``, about a second, into
+``$TOFG_KERNEL_DIR`` (default ``$XDG_CACHE_HOME/tofg/kernels``, else ``~/.cache/tofg/kernels``), one
+file per source, flags, compiler and CPU, so a home folder shared by different machines is safe. When
+no compiler works, ``available()`` is False with the reason in ``unavailable_reason()``, and the layer
+falls back to the eager form (same results to float rounding)."""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+
+SOURCE = Path(__file__).with_name("edge_kernel.c")
+FLAGS = ("-O3", "-march=native", "-fopenmp-simd", "-fPIC", "-shared", "-std=c11")
+# receivers per partial-sum block of the backward: small enough to balance two threads on one
+# sample, large enough that the (blocks, D) partials stay a sliver of the node tensors
+BLOCK = 256
+# below this many edges one call on the calling thread beats handing work to the pool
+PARALLEL_MIN_EDGES = 4096
+DTYPES = {torch.float32: "f32", torch.float64: "f64"}
+
+
+@dataclass(frozen=True)
+class EdgeGroups:
+    """A batch's edges grouped by receiver and by sender (CSR), built once and shared by every layer.
+
+    ``by_dst_ptr`` (N + 1,): receiver i's edges are positions ``by_dst_ptr[i]:by_dst_ptr[i + 1]`` of
+    ``by_dst_src`` / ``by_dst_type``, in their original order; likewise ``by_src_*`` per sender."""
+
+    num_nodes: int
+    by_dst_ptr: Tensor
+    by_dst_src: Tensor
+    by_dst_type: Tensor
+    by_src_ptr: Tensor
+    by_src_dst: Tensor
+    by_src_type: Tensor
+
+    @property
+    def num_edges(self) -> int:
+        return int(self.by_dst_src.shape[0])
+
+    def in_degree(self) -> Tensor:
+        return self.by_dst_ptr[1:] - self.by_dst_ptr[:-1]
+
+
+def group_edges(edge_index: Tensor, edge_type: Tensor, num_nodes: int) -> EdgeGroups:
+    """``EdgeGroups`` of ``edge_index`` (2, E) src -> dst; stable sorts, so ties keep edge order."""
+    src, dst = edge_index[0].contiguous(), edge_index[1].contiguous()
+
+    def grouped(key: Tensor, other: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        order = torch.sort(key, stable=True).indices
+        ptr = torch.zeros(num_nodes + 1, dtype=torch.int64, device=key.device)
+        torch.cumsum(torch.bincount(key, minlength=num_nodes), 0, out=ptr[1:])
+        return ptr, other.index_select(0, order).contiguous(), edge_type.index_select(0, order).contiguous()
+
+    return EdgeGroups(num_nodes, *grouped(dst, src), *grouped(src, dst))
+
+
+def _cpu_signature() -> str:
+    """What -march=native compiles for: the CPU's model and feature flags."""
+    try:
+        info = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return platform.processor()
+    lines = [line for line in info.splitlines() if line.startswith(("model name", "flags"))]
+    return "\n".join(sorted(set(lines)))
+
+
+def _cache_dir() -> Path:
+    if "TOFG_KERNEL_DIR" in os.environ:
+        return Path(os.environ["TOFG_KERNEL_DIR"])
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    return base / "tofg" / "kernels"
+
+
+def _compiler() -> str:
+    return os.environ.get("CC") or "cc"
+
+
+@cache
+def _library() -> ctypes.CDLL | str:
+    """The loaded kernel, or why it could not be built (a str)."""
+    compiler = _compiler()
+    if shutil.which(compiler) is None:
+        return f"no C compiler ({compiler!r} not found; set CC)"
+    try:
+        version = subprocess.run([compiler, "--version"], capture_output=True, text=True, timeout=30).stdout
+    except (OSError, subprocess.SubprocessError) as exc:
+        return f"{compiler} --version failed: {exc}"
+    key = hashlib.sha256("\0".join([SOURCE.read_text(), *FLAGS, version, _cpu_signature()]).encode()).hexdigest()
+    target = _cache_dir() / f"edge_kernel-{key[:16]}.so"
+    if not target.exists():
+        try:
+            target.parent.mkdir(parents=True, exist_ok=True)
+            # built beside the target and renamed: a concurrent first use never loads half a file
+            with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
+                built = Path(tmp) / target.name
+                run = subprocess.run([compiler, *FLAGS, "-o", str(built), str(SOURCE), "-lm"],
+                                     capture_output=True, text=True, timeout=300)
+                if run.returncode:
+                    return f"{compiler} failed on {SOURCE.name}: {run.stderr.strip()[-2000:]}"
+                os.replace(built, target)
+        except (OSError, subprocess.SubprocessError) as exc:
+            return f"could not build {target}: {exc}"
+    try:
+        return ctypes.CDLL(str(target))
+    except OSError as exc:
+        return f"could not load {target}: {exc}"
+
+
+def available() -> bool:
+    """Whether the fused kernel is built and loaded (building it on first call)."""
+    return not isinstance(_library(), str)
+
+
+def unavailable_reason() -> str | None:
+    lib = _library()
+    return lib if isinstance(lib, str) else None
+
+
+def _function(name: str, dtype: torch.dtype):
+    lib = _library()
+    if isinstance(lib, str):
+        raise RuntimeError(f"the fused edge kernel is unavailable: {lib}")
+    return getattr(lib, f"{name}_{DTYPES[dtype]}")
+
+
+@cache
+def _pool(threads: int) -> ThreadPoolExecutor:
+    return ThreadPoolExecutor(max_workers=threads, thread_name_prefix="tofg-edge-kernel")
+
+
+def _ranges(ptr: Tensor, parts: int) -> list[tuple[int, int]]:
+    """Split rows [0, len(ptr) - 1) into up to ``parts`` contiguous ranges of about equal edges."""
+    rows, edges = len(ptr) - 1, int(ptr[-1])
+    if parts <= 1 or edges < PARALLEL_MIN_EDGES:
+        return [(0, rows)]
+    cuts = np.searchsorted(ptr.numpy(), np.linspace(0, edges, parts + 1)[1:-1])
+    bounds = [0, *sorted(set(int(c) for c in cuts) - {0, rows}), rows]
+    return list(zip(bounds[:-1], bounds[1:]))
+
+
+def _run(calls: list) -> None:
+    """Run the zero-argument callables, on the pool when there is more than one."""
+    if len(calls) == 1:
+        calls[0]()
+        return
+    for future in [_pool(torch.get_num_threads()).submit(call) for call in calls]:
+        future.result()
+
+
+def _args(*values: int | float | Tensor | None) -> list:
+    """ctypes arguments: tensors by address, ints as int64, floats as double."""
+    out = []
+    for v in values:
+        if isinstance(v, Tensor):
+            out.append(ctypes.c_void_p(v.data_ptr()))
+        elif isinstance(v, float):
+            out.append(ctypes.c_double(v))
+        elif v is None:
+            out.append(ctypes.c_void_p(None))
+        else:
+            out.append(ctypes.c_int64(v))
+    return out
+
+
+def _halves(ac: Tensor) -> tuple[ctypes.c_void_p, ctypes.c_void_p]:
+    """The addresses of a's and c's first rows in [a | c]; both halves' rows are 2 D apart."""
+    return ctypes.c_void_p(ac.data_ptr()), ctypes.c_void_p(ac.data_ptr() + ac.shape[1] // 2 * ac.element_size())
+
+
+def _table(ac: Tensor, table: Tensor | None) -> tuple[Tensor, int]:
+    """The type table and its row stride; without types one row of zeros that every edge reads."""
+    if table is None:
+        return ac.new_zeros((1, ac.shape[1] // 2)), 0
+    if table.dtype != ac.dtype or not table.is_contiguous() or table.shape[1] != ac.shape[1] // 2:
+        raise ValueError("fused edge kernel: the type table must be contiguous (types, D) of ac's dtype")
+    return table, table.shape[1]
+
+
+def _check(ac: Tensor, groups: EdgeGroups) -> None:
+    if ac.device.type != "cpu" or ac.dtype not in DTYPES or not ac.is_contiguous() or ac.shape[1] % 2:
+        raise ValueError("fused edge kernel: ac must be a contiguous (N, 2D) float32 or float64 CPU tensor")
+    if ac.shape[0] != groups.num_nodes:
+        raise ValueError(f"fused edge kernel: ac has {ac.shape[0]} rows, the edge groups {groups.num_nodes} nodes")
+
+
+def phi_sum_forward(ac: Tensor, table: Tensor | None, groups: EdgeGroups, weight: Tensor, bias: Tensor,
+                    eps: float) -> Tensor:
+    """``s`` (N, D) from ``ac`` = [a | c] (N, 2D) (receiver and sender halves), the type table
+    (types, D) or None, and the LayerNorm's ``weight``, ``bias`` (D,) and ``eps``."""
+    _check(ac, groups)
+    n, d = ac.shape[0], ac.shape[1] // 2
+    table, tstride = _table(ac, table)
+    out = ac.new_empty((n, d))
+    fn, g, (a, c) = _function("phi_sum_forward", ac.dtype), groups, _halves(ac)
+
+    def call(lo: int, hi: int):
+        scratch = ac.new_empty(4 * d)
+        return lambda: fn(*_args(d, lo, hi, g.by_dst_ptr, g.by_dst_src, g.by_dst_type), a, c,
+                          *_args(2 * d, table, tstride, weight, bias, float(eps), out, scratch))
+
+    _run([call(lo, hi) for lo, hi in _ranges(g.by_dst_ptr, torch.get_num_threads())])
+    return out
+
+
+def phi_sum_backward(ac: Tensor, table: Tensor | None, groups: EdgeGroups, weight: Tensor, bias: Tensor,
+                     eps: float, grad_out: Tensor) -> tuple[Tensor, Tensor | None, Tensor, Tensor]:
+    """(grad of ``ac`` (N, 2D), of ``table`` or None, of ``weight``, of ``bias``) for ``grad_out``
+    = dL/ds (N, D)."""
+    _check(ac, groups)
+    grad_out = grad_out.contiguous()
+    n, d = ac.shape[0], ac.shape[1] // 2
+    has_types = table is not None
+    table, tstride = _table(ac, table)
+    types, blocks = table.shape[0], -(-n // BLOCK)
+    grad_ac = ac.new_empty((n, 2 * d))
+    partial_w, partial_b = ac.new_empty((blocks, d)), ac.new_empty((blocks, d))
+    partial_t = ac.new_empty((blocks, types, d)) if has_types else None
+    receivers = _function("phi_sum_backward_receivers", ac.dtype)
+    senders = _function("phi_sum_backward_senders", ac.dtype)
+    g, (a, c), (grad_a, grad_c) = groups, _halves(ac), _halves(grad_ac)
+
+    def by_receiver(blo: int, bhi: int):
+        scratch = ac.new_empty(8 * d)
+        return lambda: receivers(*_args(d, n, BLOCK, blo, bhi, g.by_dst_ptr, g.by_dst_src, g.by_dst_type), a, c,
+                                 *_args(2 * d, table, tstride, types, weight, bias, float(eps), grad_out), grad_a,
+                                 *_args(partial_w, partial_b, partial_t, scratch))
+
+    def by_sender(lo: int, hi: int):
+        scratch = ac.new_empty(8 * d)
+        return lambda: senders(*_args(d, lo, hi, g.by_src_ptr, g.by_src_dst, g.by_src_type), a, c,
+                               *_args(2 * d, table, tstride, weight, bias, float(eps), grad_out), grad_c,
+                               *_args(scratch))
+
+    threads = torch.get_num_threads()
+    # the edge count before each block, and after the last
+    block_ptr = g.by_dst_ptr[(torch.arange(blocks + 1) * BLOCK).clamp(max=n)]
+    _run([by_receiver(lo, hi) for lo, hi in _ranges(block_ptr, threads)]
+         + [by_sender(lo, hi) for lo, hi in _ranges(g.by_src_ptr, threads)])
+    reduce = _function("sum_rows_in_order", ac.dtype)
+    grad_w, grad_b = ac.new_empty(d), ac.new_empty(d)
+    reduce(*_args(blocks, d, partial_w, grad_w))
+    reduce(*_args(blocks, d, partial_b, grad_b))
+    grad_t = None
+    if partial_t is not None:
+        grad_t = ac.new_empty((types, d))
+        reduce(*_args(blocks, types * d, partial_t, grad_t))
+    return grad_ac, grad_t, grad_w, grad_b
