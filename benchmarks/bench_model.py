@@ -1,89 +1,121 @@
-"""TOFG-GAT speed: train step (forward + backward + Adam step) at batch 3 and batch 16 and inference
-latency per sample (batch 1, no grad), at the `paper` and `fast` TOFG presets, for the optimised
-graph layer (as configured by default: edge chunks recomputed in backward; and with autograd
-keeping the per-edge activations, ``recompute_edges=False``) against the direct per-edge formula,
-side by side in one run (the variants take turns, so other load falls on all alike); nodes and
-edges per sample; parameter counts.
+"""Every model against its roofline: per preset, the bound of one sample from its own size and the
+rates of this machine measured in the same run, the measured training and inference times, their
+ratio, and the peak memory of a training step; TOFG-GAT's fused edge kernel side by side with the
+torch form it replaces (the speed-up as a ratio).
 
-Samples are real: a synthetic world is generated in a temp dir, ingested, mined for random
-anchors and built with ScenarioSampler; batches are ``tofg_model.data.batch.collate`` of them.
-A variant whose estimated training memory exceeds what the machine has free is skipped and says so.
+The bound (per sample, seconds):
+- GEMM: the matrix-product FLOPs of the model on this very batch (counted by torch's
+  ``FlopCounterMode``: forward for inference, forward + backward for training) at the sgemm rate
+  measured here on an (N, D) x (D, 2D) product of the batch's own N.
+- Edge rows (TOFG-GAT only): per graph layer and edge, the rows the formula touches: 2 gathered and
+  1 scattered row forward; training adds 3 gathered (the two halves again and dL/ds) and 2 scattered
+  (dL/da, dL/dc), at the gather (``index_select``) and scatter (``scatter_add_``) row rates measured
+  here on the batch's own N and E.
+GEMM alone is a strict floor (no form of the model does fewer products); GEMM + edge rows is the
+roofline of the issue's model. The fused kernel never writes those rows and reads them from cache, so it can
+beat the edge-row part; both ratios are printed.
 
-    .venv/bin/python benchmarks/bench_model.py [--repeats 3] [--threads N] [--config default|paper-542k]
+Timing: the variants take turns within each round, and the fastest of ``--repeats`` rounds after a
+warm-up is kept (other load only ever adds time). Training = forward + loss + backward + Adam on a
+batch of ``--batch`` samples, per sample; inference = batch 1 without gradients, mean over
+``--inference-samples``. Peak memory: the rise of the process's peak RSS (VmHWM, reset before the
+step) over its RSS before one training step, on CPU; ``max_memory_allocated`` on CUDA.
+
+    .venv/bin/python benchmarks/bench_model.py [--logs 1] [--duration-s 40] [--repeats 3] [--threads N]
+        [--device cpu|cuda] [--presets fast,paper]
 """
 
 from __future__ import annotations
 
 import argparse
-import gc
+import ctypes
 import os
 import statistics
 import tempfile
 import time
 from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 from bench_world import random_anchor_world
+from torch.utils._python_dispatch import TorchDispatchMode
+from torch.utils.flop_counter import flop_registry
 
 from tofg_data.tofg.config import PRESETS
 from tofg_data.tofg.scenario_samples import ScenarioSampler
 from tofg_model.data.batch import TofgBatch, collate
-from tofg_model.loss import imitation_loss
-from tofg_model.models import count_parameters
-from tofg_model.models.tofg_gat import PAPER_542K, TofgGat, TofgGatConfig
+from tofg_model.models import MODELS, build_model
+from tofg_model.models.edge_kernel import available, unavailable_reason
+from tofg_model.models.graph_layer import sum_rows
+from tofg_model.objective import TrainingObjective
 
-CONFIGS = {"default": TofgGatConfig(), "paper-542k": PAPER_542K}
-VARIANTS = {  # label -> (graph_impl, recompute_edges)
-    "optimised": ("optimised", True),
-    "optimised, edges kept": ("optimised", False),
-    "direct": ("direct", False),
+# TOFG-GAT twice: the fused kernel where it applies (the default) and the torch form it replaces
+VARIANTS: dict[str, tuple[str, dict]] = {
+    "tofg-gat (fused)": ("tofg-gat", {"edge_kernel": "auto"}),
+    "tofg-gat (torch, previous)": ("tofg-gat", {"edge_kernel": "torch"}),
+    **{name: (name, {}) for name in MODELS if name != "tofg-gat"},
 }
-BATCHES = (3, 16)
 
 
-def free_bytes() -> int:
-    """MemAvailable of /proc/meminfo."""
-    for line in Path("/proc/meminfo").read_text().splitlines():
-        if line.startswith("MemAvailable:"):
-            return int(line.split()[1]) * 1024
-    raise RuntimeError("no MemAvailable in /proc/meminfo")
+def synchronise(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
 
 
-def train_bytes(config: TofgGatConfig, edges: int) -> int:
-    """Rough training memory of the per-edge tensors, float32. Per layer the direct form keeps its
-    (E, 2D) input to W1, the pre-activation and the ReLU output (4D per edge), the optimised form
-    with edges kept the pre-activation and the ReLU output (2D); about 4D more per edge is live at
-    once in backward. Recomputing chunks keeps none: only a chunk's worth is ever live."""
-    if config.graph_impl == "optimised" and config.recompute_edges:
-        return 0
-    kept = 4 if config.graph_impl == "direct" else 2
-    return (kept * config.graph_layers + 4) * config.hidden * 4 * edges
-
-
-def interleaved_ms(calls: dict[str, Callable[[], object]], repeats: int) -> dict[str, float]:
-    """Fastest of ``repeats`` timed calls of each, in milliseconds, after one warm-up call each.
-    The calls take turns in every round, so a burst of load from other processes falls on all of
-    them alike; the minimum, because on a shared machine other load only ever adds time."""
+def best_seconds(calls: dict[str, Callable[[], object]], repeats: int, device: torch.device) -> dict[str, float]:
+    """Fastest of ``repeats`` rounds per call after a warm-up round; the calls take turns in each round."""
     times: dict[str, list[float]] = {name: [] for name in calls}
     for round_ in range(repeats + 1):
         for name, fn in calls.items():
-            t = time.perf_counter()
+            synchronise(device)
+            start = time.perf_counter()
             fn()
+            synchronise(device)
             if round_:
-                times[name].append((time.perf_counter() - t) * 1e3)
+                times[name].append(time.perf_counter() - start)
     return {name: min(ts) for name, ts in times.items()}
 
 
-def train_step(config: TofgGatConfig, batch: TofgBatch) -> Callable[[], None]:
-    """One forward + backward + Adam step of a fresh model (seed 0) on ``batch``, as a call."""
+@dataclass(frozen=True)
+class Rates:
+    gemm_flops_per_s: float
+    gather_rows_per_s: float
+    scatter_rows_per_s: float
+
+
+def measure_rates(nodes: int, edges: int, hidden: int, device: torch.device, repeats: int) -> Rates:
+    """sgemm FLOP/s on (nodes, D) x (D, 2D); gather and scatter rows/s of D floats for ``edges``
+    random edges over ``nodes`` nodes (``index_select``; ``scatter_add_`` as the layer sums)."""
+    g = torch.Generator().manual_seed(0)
+    h = torch.randn(nodes, hidden, generator=g).to(device)
+    w = torch.randn(2 * hidden, hidden, generator=g).to(device)
+    index = torch.randint(0, nodes, (max(edges, 1),), generator=g).to(device)
+    rows = torch.randn(len(index), hidden, generator=g).to(device)
+    out = torch.zeros(nodes, hidden, device=device)
+    product = torch.empty(nodes, 2 * hidden, device=device)
+    gathered = torch.empty_like(rows)  # into memory written before: the rate of the gather, not of first touch
+    seconds = best_seconds({
+        "gemm": lambda: torch.mm(h, w.t(), out=product),
+        "gather": lambda: torch.index_select(h, 0, index, out=gathered),
+        "scatter": lambda: sum_rows(out, index, rows),
+    }, repeats, device)
+    return Rates(4 * nodes * hidden * hidden / seconds["gemm"], len(index) / seconds["gather"],
+                 len(index) / seconds["scatter"])
+
+
+def model_of(label: str, device: torch.device) -> torch.nn.Module:
+    name, overrides = VARIANTS[label]
     torch.manual_seed(0)
-    model = TofgGat(config)
-    optimiser = torch.optim.Adam(model.parameters(), lr=1e-5)
+    return build_model(name, overrides or None).to(device)
+
+
+def train_step(model: torch.nn.Module, batch: TofgBatch) -> Callable[[], None]:
+    objective = TrainingObjective(model, 1.0)
+    optimiser = torch.optim.Adam(model.parameters(), lr=1e-5, fused=True)  # as tofg_model/train.py
 
     def step() -> None:
-        loss = imitation_loss(model(batch), batch.target)
+        loss = objective(batch)
         optimiser.zero_grad(set_to_none=True)
         loss.backward()
         optimiser.step()
@@ -91,10 +123,8 @@ def train_step(config: TofgGatConfig, batch: TofgBatch) -> Callable[[], None]:
     return step
 
 
-def inference(config: TofgGatConfig, singles: list[TofgBatch]) -> Callable[[], None]:
-    """Batch-1 forward passes of every sample in ``singles`` without grad, as a call."""
-    torch.manual_seed(0)
-    model = TofgGat(config).eval()
+def inference(model: torch.nn.Module, singles: list[TofgBatch]) -> Callable[[], None]:
+    model = model.eval()
 
     def run() -> None:
         with torch.no_grad():
@@ -104,63 +134,122 @@ def inference(config: TofgGatConfig, singles: list[TofgBatch]) -> Callable[[], N
     return run
 
 
+class GemmFlops(TorchDispatchMode):
+    """Counts the FLOPs of every op torch has a FLOP formula for (matrix products, convolutions,
+    attention), by torch's own formulas (``FlopCounterMode``'s, without its module hooks, which
+    refuse some models under ``no_grad``)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.total = 0
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        kwargs = kwargs or {}
+        out = func(*args, **kwargs)
+        formula = flop_registry.get(func._overloadpacket)
+        if formula is not None:
+            self.total += formula(*args, **kwargs, out_val=out)
+        return out
+
+
+def gemm_flops(fn: Callable[[], object]) -> int:
+    with GemmFlops() as counter:
+        fn()
+    return counter.total
+
+
+def rss_bytes(field: str) -> int:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith(field + ":"):
+            return int(line.split()[1]) * 1024
+    raise RuntimeError(f"no {field} in /proc/self/status")
+
+
+def peak_step_bytes(step: Callable[[], None], device: torch.device) -> int:
+    """Memory one training step adds at its peak (after a warm-up step)."""
+    step()
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+        torch.cuda.reset_peak_memory_stats(device)
+        before = torch.cuda.memory_allocated(device)
+        step()
+        torch.cuda.synchronize(device)
+        return torch.cuda.max_memory_allocated(device) - before
+    ctypes.CDLL("libc.so.6").malloc_trim(0)  # hand freed heap back, so that the step's own peak shows
+    before = rss_bytes("VmRSS")
+    Path("/proc/self/clear_refs").write_text("5")  # resets VmHWM to the current RSS
+    step()
+    return rss_bytes("VmHWM") - before
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--logs", type=int, default=2)
-    parser.add_argument("--duration-s", type=int, default=60)
-    parser.add_argument("--repeats", type=int, default=3, help="timed calls per measurement (fastest kept)")
+    parser.add_argument("--logs", type=int, default=1)
+    parser.add_argument("--duration-s", type=int, default=40)
+    parser.add_argument("--batch", type=int, default=3, help="training samples per step (the paper's 3)")
+    parser.add_argument("--repeats", type=int, default=3, help="timed rounds per measurement (fastest kept)")
     parser.add_argument("--inference-samples", type=int, default=4)
     parser.add_argument("--threads", type=int, default=torch.get_num_threads())
-    parser.add_argument("--config", choices=sorted(CONFIGS), default="default")
+    parser.add_argument("--device", default="cpu", help="cpu or cuda")
+    parser.add_argument("--presets", default="fast,paper")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    base = CONFIGS[args.config]
+    device = torch.device(args.device)
+    card = torch.cuda.get_device_name(device) if device.type == "cuda" else f"CPU, {torch.get_num_threads()} threads"
+    kernel = "fused edge kernel built" if available() else f"fused edge kernel unavailable: {unavailable_reason()}"
+    print(f"torch {torch.__version__}, {card}; {kernel}; batch {args.batch}; fastest of {args.repeats} rounds; "
+          f"load average {os.getloadavg()[0]:.2f}\n")
 
     with tempfile.TemporaryDirectory() as tmp:
-        root = Path(tmp)
-        scenes, scenarios = random_anchor_world(root, args.logs, args.duration_s, seed=11)
-        rows = scenarios.sample(n=max(BATCHES), seed=0).sort(["log", "anchor_timestamp_us"]).to_dicts()
-        print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; model config {args.config}: "
-              f"{count_parameters(TofgGat(base)):,} parameters (default {count_parameters(TofgGat()):,}, "
-              f"paper-542k {count_parameters(TofgGat(PAPER_542K)):,}); {len(rows)} scenarios; "
-              f"fastest of {args.repeats} after a warm-up; load average {os.getloadavg()[0]:.2f}\n")
-        print("| preset | nodes / sample | edges / sample | graph layer | params | train ms b=3 | train ms b=16 "
-              "| infer ms / sample | direct / this: b=3, b=16, infer |")
-        print("|---|---|---|---|---|---|---|---|---|")
-        for preset_name in ("fast", "paper"):
-            sampler = ScenarioSampler(scenes, PRESETS[preset_name])
+        scenes, scenarios = random_anchor_world(Path(tmp), args.logs, args.duration_s, seed=11)
+        rows = scenarios.sample(n=args.batch + args.inference_samples, seed=0).sort(
+            ["log", "anchor_timestamp_us"]).to_dicts()
+        print("| preset | N / sample | E / sample | model | train ms / sample | bound ms | x bound | x GEMM floor "
+              "| infer ms / sample | bound ms | x bound | x GEMM floor | peak MB / train sample |")
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+        for preset in args.presets.split(","):
+            sampler = ScenarioSampler(scenes, PRESETS[preset])
             samples = [sampler.build(row) for row in rows]
-            nodes = statistics.mean(len(s["node_features"]) for s in samples)
-            edges = statistics.mean(s["edge_index"].shape[1] for s in samples)
-            batches = {b: collate(samples[:b]) for b in BATCHES}
-            singles = [collate([s]) for s in samples[: args.inference_samples]]
-            configs = {label: replace(base, graph_impl=impl, recompute_edges=recompute)
-                       for label, (impl, recompute) in VARIANTS.items()}
-            results: dict[str, dict[str, float | str]] = {label: {} for label in VARIANTS}
-            for b, batch in batches.items():
-                steps = {}
-                for label, config in configs.items():
-                    need = train_bytes(config, batch.edge_index.shape[1])
-                    if need > 0.8 * free_bytes():
-                        results[label][f"b{b}"] = f"skipped (needs ~{need / 2**30:.0f} GB)"
-                    else:
-                        steps[label] = train_step(config, batch)
-                for label, ms in interleaved_ms(steps, args.repeats).items():
-                    results[label][f"b{b}"] = ms
-                del steps
-                gc.collect()
-            runs = {label: inference(config, singles) for label, config in configs.items()}
-            for label, ms in interleaved_ms(runs, args.repeats).items():
-                results[label]["infer"] = ms / len(singles)
-            direct = results["direct"]
-            for label, res in results.items():
-                cells = [f"{v:.0f}" if isinstance(v, float) else v for v in res.values()]
-                ratios = ["-" if not (isinstance(direct[k], float) and isinstance(res[k], float))
-                          else f"{direct[k] / res[k]:.2f}x" for k in res]
-                params = count_parameters(TofgGat(configs[label]))
-                print(f"| {preset_name} | {nodes:.0f} | {edges:.0f} | {label} | {params:,} | {' | '.join(cells)} | "
-                      f"{', '.join(ratios)} |")
-        print(f"\nload average at the end {os.getloadavg()[0]:.2f} (2 cores: above ~2 other work shares them)")
+            batch = collate(samples[: args.batch]).to(device)
+            singles = [collate([s]).to(device) for s in samples[args.batch:]]
+            n_train, e_train = len(batch.x), batch.edge_index.shape[1]
+            n_one = statistics.mean(len(s.x) for s in singles)
+            e_one = statistics.mean(s.edge_index.shape[1] for s in singles)
+            models = {label: model_of(label, device) for label in VARIANTS}
+            steps = {label: train_step(m, batch) for label, m in models.items()}
+            runs = {label: inference(m, singles) for label, m in models.items()}
+            train_s = best_seconds(steps, args.repeats, device)
+            infer_s = best_seconds(runs, args.repeats, device)
+            hidden = models["tofg-gat (fused)"].config.hidden
+            layers = models["tofg-gat (fused)"].config.graph_layers
+            rates_train = measure_rates(n_train, e_train, hidden, device, args.repeats)
+            rates_one = measure_rates(int(n_one), int(e_one), hidden, device, args.repeats)
+            for label, model in models.items():
+                flops_train = gemm_flops(steps[label]) / args.batch
+                flops_one = gemm_flops(runs[label]) / len(singles)
+                floor_train = flops_train / rates_train.gemm_flops_per_s
+                floor_one = flops_one / rates_one.gemm_flops_per_s
+                bound_train, bound_one = floor_train, floor_one
+                if VARIANTS[label][0] == "tofg-gat":
+                    bound_train += layers * e_train / args.batch * (5 / rates_train.gather_rows_per_s
+                                                                     + 3 / rates_train.scatter_rows_per_s)
+                    bound_one += layers * e_one * (2 / rates_one.gather_rows_per_s + 1 / rates_one.scatter_rows_per_s)
+                t_train, t_one = train_s[label] / args.batch, infer_s[label] / len(singles)
+                peak = peak_step_bytes(steps[label], device) / args.batch
+                print(f"| {preset} | {n_one:,.0f} | {e_one:,.0f} | {label} | {t_train * 1e3:.1f} | "
+                      f"{bound_train * 1e3:.1f} | {t_train / bound_train:.2f} | {t_train / floor_train:.2f} | "
+                      f"{t_one * 1e3:.2f} | {bound_one * 1e3:.2f} | {t_one / bound_one:.2f} | {t_one / floor_one:.2f} | "
+                      f"{peak / 2**20:.0f} |", flush=True)
+            fused, torch_form = "tofg-gat (fused)", "tofg-gat (torch, previous)"
+            print(f"| {preset} | | | fused speed-up over the torch form | "
+                  f"{train_s[torch_form] / train_s[fused]:.2f}x | | | | {infer_s[torch_form] / infer_s[fused]:.2f}x "
+                  f"| | | | |")
+            print(f"| {preset} | | | rates: sgemm {rates_train.gemm_flops_per_s / 1e9:.0f} GFLOP/s, gather "
+                  f"{rates_train.gather_rows_per_s / 1e6:.1f} M rows/s, scatter "
+                  f"{rates_train.scatter_rows_per_s / 1e6:.1f} M rows/s (batch); {rates_one.gemm_flops_per_s / 1e9:.0f}, "
+                  f"{rates_one.gather_rows_per_s / 1e6:.1f}, {rates_one.scatter_rows_per_s / 1e6:.1f} (one sample) "
+                  f"| | | | | | | | | |", flush=True)
+    print(f"\nload average at the end {os.getloadavg()[0]:.2f}")
 
 
 if __name__ == "__main__":

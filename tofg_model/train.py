@@ -232,7 +232,10 @@ class _Run:
                 self.progress.update(train_loss_sum=0.0, train_samples=0)
             self.best = dict(checkpoint["best"])
         self.model.to(dist.device)
-        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.lr)
+        # fused: one kernel for all parameters instead of a loop over them, 5-6x less optimiser time
+        # (2.2 against 13.5 ms a step for mmTransformer's 221 tensors on one CPU thread)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.lr,
+                                          fused=dist.device.type in ("cpu", "cuda"))
         if checkpoint is not None:  # its lr is the run's: _resume_point refuses a change
             self.optimizer.load_state_dict(checkpoint["optimizer"])
         cuda = dist.device.type == "cuda"
