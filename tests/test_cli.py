@@ -44,6 +44,7 @@ def test_stats_names_a_broken_file(tmp_path):
     assert result.exit_code == 1 and bad.name in result.output
 
 
-def test_model_device_reports_torch():
+def test_model_device_reports_torch_and_the_edge_kernel():
     result = runner.invoke(model_app, ["device"])
     assert result.exit_code == 0 and "torch" in result.output
+    assert "fused edge kernel" in result.output and "built" in result.output

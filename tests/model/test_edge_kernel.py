@@ -165,3 +165,16 @@ def test_fused_applies_only_to_cpu_floating_tensors():
     assert not use_fused_kernel("torch", torch.zeros(2, 2))
     with pytest.raises(ValueError, match="CPU float32"):
         use_fused_kernel("fused", torch.zeros(2, 2, dtype=torch.float16))
+
+
+def test_indices_the_kernel_cannot_check_are_refused_before_it_runs():
+    kinds = torch.zeros(2, dtype=torch.int64)
+    with pytest.raises(ValueError, match=r"outside \[0, 3\)"):
+        group_edges(torch.tensor([[0, 3], [1, 0]]), kinds, 3)
+    with pytest.raises(ValueError, match="outside"):
+        group_edges(torch.tensor([[0, -1], [1, 0]]), kinds, 3)
+    with pytest.raises(ValueError, match="negative edge type"):
+        group_edges(torch.tensor([[0, 1], [1, 0]]), torch.tensor([0, -2]), 3)
+    _, fused = layer_pair(4, edge_types=True)
+    with pytest.raises(ValueError, match=f"edge type {TYPES} but {TYPES} types"):
+        fused(torch.randn(3, 4, dtype=torch.float64), torch.tensor([[0, 1], [1, 0]]), torch.tensor([0, TYPES]))

@@ -69,8 +69,13 @@ class EdgeGroups:
 
 
 def group_edges(edge_index: Tensor, edge_type: Tensor, num_nodes: int) -> EdgeGroups:
-    """``EdgeGroups`` of ``edge_index`` (2, E) src -> dst; stable sorts, so ties keep edge order."""
+    """``EdgeGroups`` of ``edge_index`` (2, E) src -> dst; stable sorts, so ties keep edge order.
+    Indices outside [0, num_nodes) are refused here: the kernel does not check them."""
     src, dst = edge_index[0].contiguous(), edge_index[1].contiguous()
+    if edge_index.numel() and (int(edge_index.min()) < 0 or int(edge_index.max()) >= num_nodes):
+        raise ValueError(f"edge index outside [0, {num_nodes}): {int(edge_index.min())}..{int(edge_index.max())}")
+    if edge_type.numel() and int(edge_type.min()) < 0:
+        raise ValueError(f"negative edge type {int(edge_type.min())}")
 
     def grouped(key: Tensor, other: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         order = torch.sort(key, stable=True).indices
@@ -194,12 +199,14 @@ def _halves(ac: Tensor) -> tuple[ctypes.c_void_p, ctypes.c_void_p]:
     return ctypes.c_void_p(ac.data_ptr()), ctypes.c_void_p(ac.data_ptr() + ac.shape[1] // 2 * ac.element_size())
 
 
-def _table(ac: Tensor, table: Tensor | None) -> tuple[Tensor, int]:
+def _table(ac: Tensor, table: Tensor | None, groups: EdgeGroups) -> tuple[Tensor, int]:
     """The type table and its row stride; without types one row of zeros that every edge reads."""
     if table is None:
         return ac.new_zeros((1, ac.shape[1] // 2)), 0
     if table.dtype != ac.dtype or not table.is_contiguous() or table.shape[1] != ac.shape[1] // 2:
         raise ValueError("fused edge kernel: the type table must be contiguous (types, D) of ac's dtype")
+    if groups.num_edges and int(groups.by_dst_type.max()) >= table.shape[0]:
+        raise ValueError(f"fused edge kernel: edge type {int(groups.by_dst_type.max())} but {table.shape[0]} types")
     return table, table.shape[1]
 
 
@@ -216,7 +223,7 @@ def phi_sum_forward(ac: Tensor, table: Tensor | None, groups: EdgeGroups, weight
     (types, D) or None, and the LayerNorm's ``weight``, ``bias`` (D,) and ``eps``."""
     _check(ac, groups)
     n, d = ac.shape[0], ac.shape[1] // 2
-    table, tstride = _table(ac, table)
+    table, tstride = _table(ac, table, groups)
     out = ac.new_empty((n, d))
     fn, g, (a, c) = _function("phi_sum_forward", ac.dtype), groups, _halves(ac)
 
@@ -237,7 +244,7 @@ def phi_sum_backward(ac: Tensor, table: Tensor | None, groups: EdgeGroups, weigh
     grad_out = grad_out.contiguous()
     n, d = ac.shape[0], ac.shape[1] // 2
     has_types = table is not None
-    table, tstride = _table(ac, table)
+    table, tstride = _table(ac, table, groups)
     types, blocks = table.shape[0], -(-n // BLOCK)
     grad_ac = ac.new_empty((n, 2 * d))
     partial_w, partial_b = ac.new_empty((blocks, d)), ac.new_empty((blocks, d))
