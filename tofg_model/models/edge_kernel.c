@@ -1,6 +1,7 @@
 /* The per-edge part of the TOFG graph layer, fused: s_i = sum_{j -> i} relu(layer_norm(a_i + c_j + t_e)),
- * and its backward, in one pass over each receiver's (or sender's) edges with nothing per edge kept
- * in memory. Loaded by edge_kernel.py through ctypes; the Python side owns every buffer.
+ * and its backward, in one pass over each receiver's (or sender's) edges. Per edge only the
+ * LayerNorm's mean and 1 / std are kept for the backward, never a row. Loaded by edge_kernel.py
+ * through ctypes; the Python side owns every buffer.
  *
  * Edges come grouped (CSR): by receiver for the forward and for the gradients of a, w, b and the
  * type table; by sender for the gradient of c. Each output row is summed by one call, in edge order,
@@ -32,9 +33,11 @@
  * masked out (keep = 0). */
 #define GROUP 4
 
-/* xhat = (z - mean) * rstd of z = a_g + c_g + t_g for the four slots, into z (4 rows of d), rstd into r. */
+/* xhat = (z - mean) * rstd of z = a_g + c_g + t_g for the four slots, into z (4 rows of d); the means
+ * into m, rstd into r. */
 static inline __attribute__((always_inline)) void SFX(normalise4)(int64_t d, const REAL *const *a, const REAL *const *c,
-                                                                  const REAL *const *t, double eps, REAL *z, REAL *r) {
+                                                                  const REAL *const *t, double eps, REAL *z, REAL *m,
+                                                                  REAL *r) {
     const REAL *a0 = a[0], *a1 = a[1], *a2 = a[2], *a3 = a[3];
     const REAL *c0 = c[0], *c1 = c[1], *c2 = c[2], *c3 = c[3];
     const REAL *t0 = t[0], *t1 = t[1], *t2 = t[2], *t3 = t[3];
@@ -76,7 +79,26 @@ static inline __attribute__((always_inline)) void SFX(normalise4)(int64_t d, con
         z2[k] *= r2;
         z3[k] *= r3;
     }
+    m[0] = m0, m[1] = m1, m[2] = m2, m[3] = m3;
     r[0] = r0, r[1] = r1, r[2] = r2, r[3] = r3;
+}
+
+/* xhat as normalise4 gives it, from the forward's stored means m and rstd r: no reductions. */
+static inline __attribute__((always_inline)) void SFX(renormalise4)(int64_t d, const REAL *const *a,
+                                                                    const REAL *const *c, const REAL *const *t,
+                                                                    const REAL *m, const REAL *r, REAL *z) {
+    const REAL *a0 = a[0], *a1 = a[1], *a2 = a[2], *a3 = a[3];
+    const REAL *c0 = c[0], *c1 = c[1], *c2 = c[2], *c3 = c[3];
+    const REAL *t0 = t[0], *t1 = t[1], *t2 = t[2], *t3 = t[3];
+    const REAL m0 = m[0], m1 = m[1], m2 = m[2], m3 = m[3], r0 = r[0], r1 = r[1], r2 = r[2], r3 = r[3];
+    REAL *z0 = z, *z1 = z + d, *z2 = z + 2 * d, *z3 = z + 3 * d;
+#pragma omp simd
+    for (int64_t k = 0; k < d; k++) {
+        z0[k] = (a0[k] + c0[k] + t0[k] - m0) * r0;
+        z1[k] = (a1[k] + c1[k] + t1[k] - m1) * r1;
+        z2[k] = (a2[k] + c2[k] + t2[k] - m2) * r2;
+        z3[k] = (a3[k] + c3[k] + t3[k] - m3) * r3;
+    }
 }
 
 /* dL/dz of the four slots into y (4 rows of d), given xhat in z, rstd in r, dL/ds of each slot's
@@ -144,12 +166,14 @@ static inline int64_t SFX(slots)(int64_t e, int64_t end, const int64_t *index, c
 
 /* Forward for receivers [lo, hi): out_i = sum over i's edges of relu(xhat * w + b). a and c rows are
  * ld apart (the two halves of one (N, 2D) product); the type table's rows tstride apart (0: a
- * single row of zeros). scratch: 4 d. */
+ * single row of zeros). stats (E, 2), when given, gets each edge's LayerNorm mean and rstd, in
+ * receiver order, for the backward. scratch: 4 d. */
 void SFX(phi_sum_forward)(int64_t d, int64_t lo, int64_t hi, const int64_t *rowptr, const int64_t *src,
                           const int64_t *type, const REAL *a, const REAL *c, int64_t ld, const REAL *table,
-                          int64_t tstride, const REAL *w, const REAL *b, double eps, REAL *out, REAL *scratch) {
+                          int64_t tstride, const REAL *w, const REAL *b, double eps, REAL *out, REAL *stats,
+                          REAL *scratch) {
     const REAL *ar[GROUP], *cr[GROUP], *tr[GROUP];
-    REAL keep[GROUP], r[GROUP];
+    REAL keep[GROUP], m[GROUP], r[GROUP];
     int64_t edge[GROUP];
     REAL *z0 = scratch, *z1 = scratch + d, *z2 = scratch + 2 * d, *z3 = scratch + 3 * d;
     for (int64_t i = lo; i < hi; i++) {
@@ -157,8 +181,9 @@ void SFX(phi_sum_forward)(int64_t d, int64_t lo, int64_t hi, const int64_t *rowp
         memset(o, 0, (size_t)d * sizeof(REAL));
         for (int s = 0; s < GROUP; s++) ar[s] = a + i * ld;
         for (int64_t e = rowptr[i]; e < rowptr[i + 1]; e += GROUP) {
-            SFX(slots)(e, rowptr[i + 1], src, type, c, ld, table, tstride, cr, tr, edge, keep);
-            SFX(normalise4)(d, ar, cr, tr, eps, scratch, r);
+            int64_t count = SFX(slots)(e, rowptr[i + 1], src, type, c, ld, table, tstride, cr, tr, edge, keep);
+            SFX(normalise4)(d, ar, cr, tr, eps, scratch, m, r);
+            for (int64_t s = 0; stats && s < count; s++) stats[2 * (e + s)] = m[s], stats[2 * (e + s) + 1] = r[s];
             const REAL k1 = keep[1], k2 = keep[2], k3 = keep[3];
 #pragma omp simd
             for (int64_t k = 0; k < d; k++) {
@@ -173,14 +198,14 @@ void SFX(phi_sum_forward)(int64_t d, int64_t lo, int64_t hi, const int64_t *rowp
 /* Backward by receiver, for blocks [blo, bhi) of `block` receivers each (n in all, the last block may
  * be short): grad_a_i = sum over i's edges of dL/dz, rows ld apart; per block, the sums of dL/dw and
  * dL/db (partial_w, partial_b: (blocks, d)) and, when partial_t is given, of dL/dz per edge type
- * (partial_t: (blocks, types, d)). scratch: 8 d. */
+ * (partial_t: (blocks, types, d)). stats: the forward's, in receiver order. scratch: 8 d. */
 void SFX(phi_sum_backward_receivers)(int64_t d, int64_t n, int64_t block, int64_t blo, int64_t bhi,
                                      const int64_t *rowptr, const int64_t *src, const int64_t *type, const REAL *a,
                                      const REAL *c, int64_t ld, const REAL *table, int64_t tstride, int64_t types,
-                                     const REAL *w, const REAL *b, double eps, const REAL *grad_out, REAL *grad_a,
-                                     REAL *partial_w, REAL *partial_b, REAL *partial_t, REAL *scratch) {
+                                     const REAL *w, const REAL *b, const REAL *stats, const REAL *grad_out,
+                                     REAL *grad_a, REAL *partial_w, REAL *partial_b, REAL *partial_t, REAL *scratch) {
     const REAL *ar[GROUP], *cr[GROUP], *tr[GROUP], *gr[GROUP];
-    REAL keep[GROUP], r[GROUP];
+    REAL keep[GROUP], m[GROUP], r[GROUP];
     int64_t edge[GROUP];
     REAL *z = scratch, *y = scratch + 4 * d;
     for (int64_t blk = blo; blk < bhi; blk++) {
@@ -196,7 +221,8 @@ void SFX(phi_sum_backward_receivers)(int64_t d, int64_t n, int64_t block, int64_
             for (int s = 0; s < GROUP; s++) ar[s] = a + i * ld, gr[s] = grad_out + i * d;
             for (int64_t e = rowptr[i]; e < rowptr[i + 1]; e += GROUP) {
                 int64_t count = SFX(slots)(e, rowptr[i + 1], src, type, c, ld, table, tstride, cr, tr, edge, keep);
-                SFX(normalise4)(d, ar, cr, tr, eps, z, r);
+                for (int s = 0; s < GROUP; s++) m[s] = stats[2 * edge[s]], r[s] = stats[2 * edge[s] + 1];
+                SFX(renormalise4)(d, ar, cr, tr, m, r, z);
                 SFX(edge_grad4)(d, z, r, gr, keep, w, b, y, gw, gb);
 #pragma omp simd
                 for (int64_t k = 0; k < d; k++) ga[k] += y[k] + y[d + k] + y[2 * d + k] + y[3 * d + k];
@@ -212,13 +238,14 @@ void SFX(phi_sum_backward_receivers)(int64_t d, int64_t n, int64_t block, int64_
 }
 
 /* Backward by sender, for senders [lo, hi): grad_c_j = sum over j's outgoing edges of dL/dz, rows ld
- * apart. rowptr, dst and type are grouped by sender. scratch: 8 d. */
+ * apart. rowptr, dst and type are grouped by sender; dst_pos gives each of these edges' place in
+ * receiver order, where stats has them. scratch: 8 d. */
 void SFX(phi_sum_backward_senders)(int64_t d, int64_t lo, int64_t hi, const int64_t *rowptr, const int64_t *dst,
-                                   const int64_t *type, const REAL *a, const REAL *c, int64_t ld,
-                                   const REAL *table, int64_t tstride, const REAL *w, const REAL *b, double eps,
-                                   const REAL *grad_out, REAL *grad_c, REAL *scratch) {
+                                   const int64_t *type, const int64_t *dst_pos, const REAL *a, const REAL *c,
+                                   int64_t ld, const REAL *table, int64_t tstride, const REAL *w, const REAL *b,
+                                   const REAL *stats, const REAL *grad_out, REAL *grad_c, REAL *scratch) {
     const REAL *ar[GROUP], *cr[GROUP], *tr[GROUP], *gr[GROUP];
-    REAL keep[GROUP], r[GROUP];
+    REAL keep[GROUP], m[GROUP], r[GROUP];
     int64_t edge[GROUP];
     REAL *z = scratch, *y = scratch + 4 * d;
     for (int64_t j = lo; j < hi; j++) {
@@ -227,8 +254,11 @@ void SFX(phi_sum_backward_senders)(int64_t d, int64_t lo, int64_t hi, const int6
         for (int s = 0; s < GROUP; s++) cr[s] = c + j * ld;
         for (int64_t e = rowptr[j]; e < rowptr[j + 1]; e += GROUP) {
             SFX(slots)(e, rowptr[j + 1], dst, type, a, ld, table, tstride, ar, tr, edge, keep);
-            for (int s = 0; s < GROUP; s++) gr[s] = grad_out + dst[edge[s]] * d;
-            SFX(normalise4)(d, ar, cr, tr, eps, z, r);
+            for (int s = 0; s < GROUP; s++) {
+                gr[s] = grad_out + dst[edge[s]] * d;
+                m[s] = stats[2 * dst_pos[edge[s]]], r[s] = stats[2 * dst_pos[edge[s]] + 1];
+            }
+            SFX(renormalise4)(d, ar, cr, tr, m, r, z);
             SFX(edge_grad4)(d, z, r, gr, keep, w, b, y, 0, 0);
 #pragma omp simd
             for (int64_t k = 0; k < d; k++) gc[k] += y[k] + y[d + k] + y[2 * d + k] + y[3 * d + k];

@@ -3,8 +3,9 @@ and called through ctypes.
 
 ``s_i = sum_{j -> i} relu(layer_norm(a_i + c_j (+ t_type)))`` and its backward run in one pass over
 each receiver's edges (and, for the sender gradient, each sender's), with edges grouped once per batch
-(``EdgeGroups``). Nothing per edge is written to memory, so the layer moves node-sized rows only; the
-eager form materialises six (E, D) tensors per layer on the way. Every output row is summed by one
+(``EdgeGroups``). Per edge only the LayerNorm's mean and 1 / std are kept for the backward (8 bytes
+in float32, against the 512 of an edge row), so the layer moves node-sized rows only; the eager form
+materialises six (E, D) tensors per layer on the way. Every output row is summed by one
 call in edge order, and per-block partials are reduced in block order, so the results are the same
 for any number of threads and bit-identical run to run.
 
@@ -50,7 +51,8 @@ class EdgeGroups:
     """A batch's edges grouped by receiver and by sender (CSR), built once and shared by every layer.
 
     ``by_dst_ptr`` (N + 1,): receiver i's edges are positions ``by_dst_ptr[i]:by_dst_ptr[i + 1]`` of
-    ``by_dst_src`` / ``by_dst_type``, in their original order; likewise ``by_src_*`` per sender."""
+    ``by_dst_src`` / ``by_dst_type``, in their original order; likewise ``by_src_*`` per sender, and
+    ``by_src_dst_pos`` gives each of those edges' position in receiver order."""
 
     num_nodes: int
     by_dst_ptr: Tensor
@@ -59,6 +61,7 @@ class EdgeGroups:
     by_src_ptr: Tensor
     by_src_dst: Tensor
     by_src_type: Tensor
+    by_src_dst_pos: Tensor
 
     @property
     def num_edges(self) -> int:
@@ -77,13 +80,17 @@ def group_edges(edge_index: Tensor, edge_type: Tensor, num_nodes: int) -> EdgeGr
     if edge_type.numel() and int(edge_type.min()) < 0:
         raise ValueError(f"negative edge type {int(edge_type.min())}")
 
-    def grouped(key: Tensor, other: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    def grouped(key: Tensor, other: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         order = torch.sort(key, stable=True).indices
         ptr = torch.zeros(num_nodes + 1, dtype=torch.int64, device=key.device)
         torch.cumsum(torch.bincount(key, minlength=num_nodes), 0, out=ptr[1:])
-        return ptr, other.index_select(0, order).contiguous(), edge_type.index_select(0, order).contiguous()
+        return ptr, other.index_select(0, order).contiguous(), edge_type.index_select(0, order).contiguous(), order
 
-    return EdgeGroups(num_nodes, *grouped(dst, src), *grouped(src, dst))
+    *by_dst, dst_order = grouped(dst, src)
+    *by_src, src_order = grouped(src, dst)
+    position = torch.empty_like(dst_order)
+    position[dst_order] = torch.arange(len(dst_order), device=dst_order.device)
+    return EdgeGroups(num_nodes, *by_dst, *by_src, position.index_select(0, src_order))
 
 
 def _cpu_signature() -> str:
@@ -218,9 +225,10 @@ def _check(ac: Tensor, groups: EdgeGroups) -> None:
 
 
 def phi_sum_forward(ac: Tensor, table: Tensor | None, groups: EdgeGroups, weight: Tensor, bias: Tensor,
-                    eps: float) -> Tensor:
+                    eps: float, stats: Tensor | None = None) -> Tensor:
     """``s`` (N, D) from ``ac`` = [a | c] (N, 2D) (receiver and sender halves), the type table
-    (types, D) or None, and the LayerNorm's ``weight``, ``bias`` (D,) and ``eps``."""
+    (types, D) or None, and the LayerNorm's ``weight``, ``bias`` (D,) and ``eps``. ``stats`` (E, 2),
+    when given, receives each edge's LayerNorm mean and 1 / std (receiver order) for the backward."""
     _check(ac, groups)
     n, d = ac.shape[0], ac.shape[1] // 2
     table, tstride = _table(ac, table, groups)
@@ -230,16 +238,16 @@ def phi_sum_forward(ac: Tensor, table: Tensor | None, groups: EdgeGroups, weight
     def call(lo: int, hi: int):
         scratch = ac.new_empty(4 * d)
         return lambda: fn(*_args(d, lo, hi, g.by_dst_ptr, g.by_dst_src, g.by_dst_type), a, c,
-                          *_args(2 * d, table, tstride, weight, bias, float(eps), out, scratch))
+                          *_args(2 * d, table, tstride, weight, bias, float(eps), out, stats, scratch))
 
     _run([call(lo, hi) for lo, hi in _ranges(g.by_dst_ptr, torch.get_num_threads())])
     return out
 
 
 def phi_sum_backward(ac: Tensor, table: Tensor | None, groups: EdgeGroups, weight: Tensor, bias: Tensor,
-                     eps: float, grad_out: Tensor) -> tuple[Tensor, Tensor | None, Tensor, Tensor]:
+                     stats: Tensor, grad_out: Tensor) -> tuple[Tensor, Tensor | None, Tensor, Tensor]:
     """(grad of ``ac`` (N, 2D), of ``table`` or None, of ``weight``, of ``bias``) for ``grad_out``
-    = dL/ds (N, D)."""
+    = dL/ds (N, D), with the ``stats`` that ``phi_sum_forward`` gave."""
     _check(ac, groups)
     grad_out = grad_out.contiguous()
     n, d = ac.shape[0], ac.shape[1] // 2
@@ -256,13 +264,13 @@ def phi_sum_backward(ac: Tensor, table: Tensor | None, groups: EdgeGroups, weigh
     def by_receiver(blo: int, bhi: int):
         scratch = ac.new_empty(8 * d)
         return lambda: receivers(*_args(d, n, BLOCK, blo, bhi, g.by_dst_ptr, g.by_dst_src, g.by_dst_type), a, c,
-                                 *_args(2 * d, table, tstride, types, weight, bias, float(eps), grad_out), grad_a,
+                                 *_args(2 * d, table, tstride, types, weight, bias, stats, grad_out), grad_a,
                                  *_args(partial_w, partial_b, partial_t, scratch))
 
     def by_sender(lo: int, hi: int):
         scratch = ac.new_empty(8 * d)
-        return lambda: senders(*_args(d, lo, hi, g.by_src_ptr, g.by_src_dst, g.by_src_type), a, c,
-                               *_args(2 * d, table, tstride, weight, bias, float(eps), grad_out), grad_c,
+        return lambda: senders(*_args(d, lo, hi, g.by_src_ptr, g.by_src_dst, g.by_src_type, g.by_src_dst_pos), a, c,
+                               *_args(2 * d, table, tstride, weight, bias, stats, grad_out), grad_c,
                                *_args(scratch))
 
     threads = torch.get_num_threads()

@@ -110,19 +110,22 @@ class _EdgePhiSum(torch.autograd.Function):
 
 class _FusedEdgePhiSum(torch.autograd.Function):
     """``s_i`` as ``_EdgePhiSum`` computes it, by the fused CPU kernel (``edge_kernel.py``): one pass
-    over each receiver's edges, nothing per edge kept, backward recomputed the same way."""
+    over each receiver's edges, keeping only each edge's LayerNorm mean and 1 / std; the backward
+    recomputes the rest the same way."""
 
     @staticmethod
     def forward(ctx, ac: Tensor, table: Tensor | None, weight: Tensor, bias: Tensor, groups: EdgeGroups,
                 eps: float) -> Tensor:
-        ctx.save_for_backward(ac, table, weight, bias)
-        ctx.groups, ctx.eps = groups, eps
-        return edge_kernel.phi_sum_forward(ac, table, groups, weight, bias, eps)
+        stats = ac.new_empty((groups.num_edges, 2))
+        out = edge_kernel.phi_sum_forward(ac, table, groups, weight, bias, eps, stats)
+        ctx.save_for_backward(ac, table, weight, bias, stats)
+        ctx.groups = groups
+        return out
 
     @staticmethod
     def backward(ctx, grad_out: Tensor):
-        ac, table, weight, bias = ctx.saved_tensors
-        grad_ac, grad_t, grad_w, grad_b = edge_kernel.phi_sum_backward(ac, table, ctx.groups, weight, bias, ctx.eps,
+        ac, table, weight, bias, stats = ctx.saved_tensors
+        grad_ac, grad_t, grad_w, grad_b = edge_kernel.phi_sum_backward(ac, table, ctx.groups, weight, bias, stats,
                                                                        grad_out)
         return grad_ac, grad_t, grad_w, grad_b, None, None
 
@@ -224,6 +227,9 @@ class TofgGraphLayer(nn.Module):
         # rows of W1's receiver half, then its sender half: [a | c] = h [W1a ; W1b]^T + [b1 | 0]
         ac = F.linear(h, torch.cat([w1[:, :d], w1[:, d:]]), torch.cat([self.w1.bias, torch.zeros_like(self.w1.bias)]))
         table = self.type_bias.weight if self.type_bias is not None else None
-        summed = _FusedEdgePhiSum.apply(ac, table, self.norm.weight, self.norm.bias, groups, self.norm.eps)
+        if torch.is_grad_enabled():
+            summed = _FusedEdgePhiSum.apply(ac, table, self.norm.weight, self.norm.bias, groups, self.norm.eps)
+        else:  # inference: nothing kept for a backward
+            summed = edge_kernel.phi_sum_forward(ac, table, groups, self.norm.weight, self.norm.bias, self.norm.eps)
         in_degree = groups.in_degree().to(h.dtype)
         return h + F.linear(summed, self.w2.weight) + in_degree[:, None] * self.w2.bias
