@@ -15,6 +15,9 @@ from tofg_model.schedule import learning_rate
 from tests.model.conftest import TINY_CONFIGS
 
 STEPS = 150
+# TOFG-GAT learns slowest per step: at 150 steps its ADE was 0.21-0.53 of constant velocity's over
+# seeds 0-2 and both edge kernels (float rounding alone moves it that much), at 250 steps 0.06-0.24
+STEPS_OF = {"tofg-gat": 250}
 TARGET = 0.5  # of constant velocity's ADE and FDE on the same batch
 
 
@@ -26,9 +29,10 @@ def test_eight_samples_are_fit_well_below_constant_velocity(eight_samples, name)
     model = build_model(name, TINY_CONFIGS[name])
     objective = TrainingObjective(model, heading_weight=1.0)
     optimiser = torch.optim.Adam(model.parameters())
-    for step in range(STEPS):
+    steps = STEPS_OF.get(name, STEPS)
+    for step in range(steps):
         for group in optimiser.param_groups:
-            group["lr"] = learning_rate(3e-3, "constant", 10, step, STEPS)
+            group["lr"] = learning_rate(3e-3, "constant", 10, step, steps)
         loss = objective(batch)
         optimiser.zero_grad()
         loss.backward()

@@ -6,10 +6,11 @@ phi = LayerNorm + ReLU, in two forms that compute the same function:
 - ``optimised`` (default): ``[h_i || h_j] W1 = h_i W1a + h_j W1b`` is computed as two per-node
   products gathered per edge, and W2 is applied after aggregation, on nodes
   (``sum_j phi(z_ij) W2 = (sum_j phi(z_ij)) W2``). Both rewrites are exact; what is left per edge is a
-  gather-add and the LayerNorm + ReLU of a D-vector, O(D). With ``recompute_edges`` (the model's
-  default) that per-edge part runs in chunks of edges inside one autograd function that keeps
-  only node-sized tensors and recomputes each chunk in backward: memory O(N D + chunk D) instead
-  of O(E D). Without it, plain autograd over all edges keeps two (E, D) tensors per layer.
+  gather-add and the LayerNorm + ReLU of a D-vector, O(D). That per-edge part runs either in the
+  fused CPU kernel (``edge_kernel``: one pass per receiver, edges grouped once per batch; the
+  default on CPU) or in torch: with ``recompute_edges`` in chunks of edges inside one autograd
+  function that keeps only node-sized tensors and recomputes each chunk in backward (memory
+  O(N D + chunk D) instead of O(E D)); without it, plain autograd keeps two (E, D) tensors per layer.
 
 Edges are directed, ``edge_index[0]`` = src = j, ``edge_index[1]`` = dst = i (messages flow into dst).
 Aggregation is ``scatter_add`` over rows (``sum_rows``): deterministic on CPU, and there 2-5x faster
