@@ -178,3 +178,12 @@ def test_indices_the_kernel_cannot_check_are_refused_before_it_runs():
     _, fused = layer_pair(4, edge_types=True)
     with pytest.raises(ValueError, match=f"edge type {TYPES} but {TYPES} types"):
         fused(torch.randn(3, 4, dtype=torch.float64), torch.tensor([[0, 1], [1, 0]]), torch.tensor([0, TYPES]))
+
+
+def test_int32_indices_are_read_as_int64():
+    edges = torch.tensor([[0, 2, 1], [1, 1, 0]])
+    kinds = torch.tensor([0, 1, 2])
+    wide, narrow = group_edges(edges, kinds, 3), group_edges(edges.int(), kinds.int(), 3)
+    for name in ("by_dst_ptr", "by_dst_src", "by_dst_type", "by_src_ptr", "by_src_dst", "by_src_type",
+                 "by_src_dst_pos"):
+        assert getattr(narrow, name).dtype == torch.int64 and torch.equal(getattr(narrow, name), getattr(wide, name))

@@ -4,9 +4,9 @@ and called through ctypes.
 ``s_i = sum_{j -> i} relu(layer_norm(a_i + c_j (+ t_type)))`` and its backward run in one pass over
 each receiver's edges (and, for the sender gradient, each sender's), with edges grouped once per batch
 (``EdgeGroups``). Per edge only the LayerNorm's mean and 1 / std are kept for the backward (8 bytes
-in float32, against the 512 of an edge row), so the layer moves node-sized rows only; the eager form
-materialises six (E, D) tensors per layer on the way. Every output row is summed by one
-call in edge order, and per-block partials are reduced in block order, so the results are the same
+in float32, against the 512 of an edge row), so the layer moves node-sized rows only; the torch form
+materialises six (E, D) tensors per layer on the way. Every output row is summed by one call in
+edge order, and per-block partials are reduced in block order, so the results are the same
 for any number of threads and bit-identical run to run.
 
 Threads: the rows are split into as many ranges as torch has intra-op threads, balanced by edge count,
@@ -16,7 +16,7 @@ Compilation: ``$CC`` (else ``cc``) with ``-O3 -march=native``, about a second, i
 ``$TOFG_KERNEL_DIR`` (default ``$XDG_CACHE_HOME/tofg/kernels``, else ``~/.cache/tofg/kernels``), one
 file per source, flags, compiler and CPU, so a home folder shared by different machines is safe. When
 no compiler works, ``available()`` is False with the reason in ``unavailable_reason()``, and the layer
-falls back to the eager form (same results to float rounding)."""
+falls back to the torch form (same results to float rounding)."""
 
 from __future__ import annotations
 
@@ -74,6 +74,8 @@ class EdgeGroups:
 def group_edges(edge_index: Tensor, edge_type: Tensor, num_nodes: int) -> EdgeGroups:
     """``EdgeGroups`` of ``edge_index`` (2, E) src -> dst; stable sorts, so ties keep edge order.
     Indices outside [0, num_nodes) are refused here: the kernel does not check them."""
+    # the kernel reads int64 indices
+    edge_index, edge_type = edge_index.to(torch.int64), edge_type.to(torch.int64)
     src, dst = edge_index[0].contiguous(), edge_index[1].contiguous()
     if edge_index.numel() and (int(edge_index.min()) < 0 or int(edge_index.max()) >= num_nodes):
         raise ValueError(f"edge index outside [0, {num_nodes}): {int(edge_index.min())}..{int(edge_index.max())}")
