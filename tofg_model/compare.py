@@ -32,7 +32,7 @@ import numpy as np
 import torch
 
 from tofg_data.atomic_files import atomic_output, write_text_atomic
-from tofg_data.shards.shard_set import ShardSet
+from tofg_data.shards.shard_set import DEFAULT_CACHE_MAX_BYTES, ShardSet
 from tofg_data.tofg.factorised import materialise
 from tofg_data.tofg.sample import decode_provenance
 from tofg_model.budget import BUDGETS
@@ -128,15 +128,19 @@ def parse_models(text: str) -> tuple[str, ...]:
 
 
 def compare(shards: str | Path, out: Path, config: CompareConfig = CompareConfig(), *, device: str = "auto",
-            cache_dir: Path | None = None, console=None) -> CompareReport:
+            cache_dir: Path | None = None, cache_max_bytes: int = DEFAULT_CACHE_MAX_BYTES,
+            console=None) -> CompareReport:
     """Train and evaluate ``config.models`` once per seed on ``shards``, evaluate the reference
-    predictors on the same split, and write the report into ``out``."""
+    predictors on the same split, and write the report into ``out``. ``cache_dir``,
+    ``cache_max_bytes``: as in ``ShardSet.open``."""
     out = Path(out)
-    with ShardSet.open(shards, cache_dir=cache_dir) as shard_set:
+    cache = {"cache_dir": cache_dir, "cache_max_bytes": cache_max_bytes}
+    with ShardSet.open(shards, **cache) as shard_set:
         split = config.split if config.split in shard_set.splits else "val"
-        kinds = Counter(decode_provenance(s["provenance"]).get("kind", "") for s in shard_set.samples(split))
-        first = list(islice(shard_set.samples(split), config.batch_size * config.timing_batches))
-        timing = [collate([materialise(s) for s in first[i:i + config.batch_size]])
+        kinds = Counter(decode_provenance(s["provenance"]).get("kind", "")
+                        for s in shard_set.samples(split, transform=materialise))
+        first = list(islice(shard_set.samples(split, transform=materialise), config.batch_size * config.timing_batches))
+        timing = [collate(first[i:i + config.batch_size])
                   for i in range(0, len(first), config.batch_size)]
     rows, timed = [], {}
     for name in config.models:
@@ -146,9 +150,9 @@ def compare(shards: str | Path, out: Path, config: CompareConfig = CompareConfig
             if console is not None:
                 console.print(f"[bold]{name}[/bold] seed {seed} -> {run}")
             result = train(shards, run, config.train_config(name, seed), resume=(run / "last.pt").exists(),
-                           device=device, cache_dir=cache_dir, console=console)
-            evaluated = evaluate_checkpoint(run / "best.pt", shards, split, device=device, cache_dir=cache_dir,
-                                            workers=config.workers)
+                           device=device, console=console, **cache)
+            evaluated = evaluate_checkpoint(run / "best.pt", shards, split, device=device, workers=config.workers,
+                                            **cache)
             per_seed[str(seed)] = _errors(evaluated)
             best_epochs[str(seed)] = result.best_epoch
             epochs = read_metrics(run / "metrics.jsonl")
@@ -161,7 +165,7 @@ def compare(shards: str | Path, out: Path, config: CompareConfig = CompareConfig
     for name in config.references:
         reference = build_model(name).eval()
         on_split, on_val = (evaluate_reference(name, shards, s, device=device, batch_size=config.batch_size,
-                                               workers=config.workers, cache_dir=cache_dir) for s in (split, "val"))
+                                               workers=config.workers, **cache) for s in (split, "val"))
         timed[name] = reference
         rows.append(_row(name, True, 0, {"-": _errors(on_split)}, on_split.samples, math.nan, {}, {"-": [on_val.ade]}))
     inference = inference_ms_per_sample(timed, timing, config.timing_rounds)

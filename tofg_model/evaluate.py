@@ -15,7 +15,7 @@ from torch import nn
 from torch.utils.data import DataLoader
 
 from tofg_data.atomic_files import write_text_atomic
-from tofg_data.shards.shard_set import ShardSet
+from tofg_data.shards.shard_set import DEFAULT_CACHE_MAX_BYTES, ShardSet
 from tofg_model.checkpoint import check_shards, load_checkpoint, model_from_checkpoint
 from tofg_model.data import ShardBatches, make_loader
 from tofg_model.distributed import Dist, start, stop
@@ -77,21 +77,22 @@ def run_evaluation(model: nn.Module, loader: DataLoader, dist: Dist, split: str,
 
 def evaluate_checkpoint(checkpoint_path: Path, shards: str | Path, split: str = "test", *, device: str = "auto",
                         batch_size: int | None = None, workers: int = 0, cache_dir: Path | None = None,
-                        dist: Dist | None = None) -> EvalResult:
+                        cache_max_bytes: int = DEFAULT_CACHE_MAX_BYTES, dist: Dist | None = None) -> EvalResult:
     """Evaluate a saved checkpoint on ``split`` of ``shards`` and write the result (plus what was
     evaluated) to ``<checkpoint dir>/eval-<split>.json``. Refuses, naming the differing fields,
-    shards built with another TOFG config. ``batch_size`` defaults to the training one. Under
+    shards built with another TOFG config. ``batch_size`` defaults to the training one.
+    ``cache_dir``, ``cache_max_bytes``: as in ``ShardSet.open``. Under
     ``torchrun`` pass the run's ``dist`` (every rank calls it; rank 0 writes)."""
     own = dist is None
     dist = start(device) if own else dist
     try:
         checkpoint = load_checkpoint(checkpoint_path)
-        with ShardSet.open(shards, cache_dir=cache_dir) as shard_set:
+        with ShardSet.open(shards, cache_dir=cache_dir, cache_max_bytes=cache_max_bytes) as shard_set:
             check_shards(checkpoint, shard_set.location, shard_set.manifest)
             require_samples(shard_set, split)
             train_config = checkpoint["train_config"]
             model = model_from_checkpoint(checkpoint).to(dist.device)
-            data = ShardBatches(shard_set, split, batch_size=batch_size or train_config["batch_size"],
+            data = ShardBatches(shard_set, split, batch_size=train_config["batch_size"] if batch_size is None else batch_size,
                                 shuffle=False, rank=dist.rank, world_size=dist.world_size, num_workers=workers)
             result = run_evaluation(model, make_loader(data, pin_memory=dist.device.type == "cuda"), dist, split,
                                     train_config["heading_weight"])
@@ -108,13 +109,14 @@ def evaluate_checkpoint(checkpoint_path: Path, shards: str | Path, split: str = 
 
 
 def evaluate_reference(name: str, shards: str | Path, split: str = "test", *, device: str = "auto",
-                       batch_size: int = 16, workers: int = 0, cache_dir: Path | None = None) -> EvalResult:
+                       batch_size: int = 16, workers: int = 0, cache_dir: Path | None = None,
+                       cache_max_bytes: int = DEFAULT_CACHE_MAX_BYTES) -> EvalResult:
     """Evaluate the reference predictor ``name`` (``tofg_model.models.REFERENCES``) on ``split``."""
     if name not in REFERENCES:
         raise ValueError(f"unknown reference predictor {name!r}; choose one of {', '.join(REFERENCES)}")
     dist = start(device)
     try:
-        with ShardSet.open(shards, cache_dir=cache_dir) as shard_set:
+        with ShardSet.open(shards, cache_dir=cache_dir, cache_max_bytes=cache_max_bytes) as shard_set:
             require_samples(shard_set, split)
             data = ShardBatches(shard_set, split, batch_size=batch_size, shuffle=False, num_workers=workers)
             return run_evaluation(build_model(name).to(dist.device), make_loader(data), dist, split)

@@ -43,7 +43,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from torch.nn.parallel import DistributedDataParallel
 
 from tofg_data.atomic_files import atomic_output, write_text_atomic
-from tofg_data.shards.shard_set import ShardSet
+from tofg_data.shards.shard_set import DEFAULT_CACHE_MAX_BYTES, ShardSet
 from tofg_model.checkpoint import check_shards, data_identity, load_checkpoint, save_checkpoint
 from tofg_model.data import ShardBatches, make_loader
 from tofg_model.distributed import Dist, start, stop
@@ -166,23 +166,25 @@ class StopRequests:
 
 
 def train(shards: str | Path, out: Path, config: TrainConfig | None = None, *, resume: bool = False,
-          device: str = "auto", cache_dir: Path | None = None, console: Console | None = None) -> TrainResult:
+          device: str = "auto", cache_dir: Path | None = None, cache_max_bytes: int = DEFAULT_CACHE_MAX_BYTES,
+          console: Console | None = None) -> TrainResult:
     """Train ``config`` on ``shards`` into the run folder ``out`` (see the module docstring), or with
     ``resume`` continue the run there. Under ``torchrun`` every rank calls it. ``console``: where
-    rank 0 shows progress and the final table (None: silent)."""
+    rank 0 shows progress and the final table (None: silent). ``cache_dir``, ``cache_max_bytes``: as in
+    ``ShardSet.open``."""
     out = Path(out)
     dist = start(device)
     console = console if dist.is_main else None
     try:
         with StopRequests() as stops:
-            return _train(shards, out, config, resume, dist, cache_dir, console, stops)
+            return _train(shards, out, config, resume, dist, cache_dir, cache_max_bytes, console, stops)
     finally:
         stop(dist)
 
 
 def _train(shards: str | Path, out: Path, config: TrainConfig | None, resume: bool, dist: Dist,
-           cache_dir: Path | None, console: Console | None, stops: StopRequests) -> TrainResult:
-    with ShardSet.open(shards, cache_dir=cache_dir) as shard_set:
+           cache_dir: Path | None, cache_max_bytes: int, console: Console | None, stops: StopRequests) -> TrainResult:
+    with ShardSet.open(shards, cache_dir=cache_dir, cache_max_bytes=cache_max_bytes) as shard_set:
         checkpoint = _resume_point(out, config, dist, shard_set) if resume else None
         if checkpoint is None and (out / LAST).exists():
             raise FileExistsError(f"{out} already holds a run ({LAST}): pass --resume to continue it, or choose "
@@ -204,7 +206,8 @@ def _train(shards: str | Path, out: Path, config: TrainConfig | None, resume: bo
     test = None
     if has_test and (out / BEST).exists():
         test = evaluate_checkpoint(out / BEST, shards, config.test_split, batch_size=config.batch_size,
-                                   workers=config.workers, cache_dir=cache_dir, dist=dist)
+                                   workers=config.workers, cache_dir=cache_dir, cache_max_bytes=cache_max_bytes,
+                                   dist=dist)
         if console is not None:
             console.print(metrics_table(test, f"{out / BEST} (epoch {run.best['epoch']}) on {config.test_split}"))
     if console is not None:

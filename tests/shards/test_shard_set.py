@@ -290,3 +290,92 @@ def test_frame_larger_than_the_read_chunk_over_http(tmp_path):
     finally:
         server.close()
     assert got[0]["x"].tobytes() == big["x"].tobytes() and int(got[1]["id"]) == 1
+
+
+class EndlessHandler(http.server.BaseHTTPRequestHandler):
+    """Serves the manifest it is given, and for any other path zeros without end (no length)."""
+
+    manifest = b""
+    sent: list[int] = []
+
+    def log_message(self, *args) -> None:
+        pass
+
+    def do_GET(self) -> None:
+        self.send_response(200)
+        self.end_headers()
+        if self.path.endswith("manifest.json"):
+            self.wfile.write(self.manifest)
+            return
+        chunk, n = bytes(1 << 20), 0
+        try:
+            while n < 200 << 20:  # a bound only so that the test cannot hang
+                self.wfile.write(chunk)
+                n += len(chunk)
+        except OSError:  # the client stopped reading
+            pass
+        self.sent.append(n)
+
+
+@pytest.fixture
+def endless(tmp_path):
+    """A server whose manifest lists one 1 MB train shard, and that streams 200 MB for it."""
+    root = tmp_path / "honest"
+    write_set(root, {"train": [2]})
+    text = (root / "manifest.json").read_text()
+    entry = ShardSet.open(root).shards("train")[0]
+    handler = type("Handler", (EndlessHandler,), {"manifest": text.replace(f'"bytes": {entry.bytes}',
+                                                                            f'"bytes": {1 << 20}').encode(),
+                                                  "sent": []})
+    httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    threading.Thread(target=httpd.serve_forever, daemon=True).start()
+    yield f"http://127.0.0.1:{httpd.server_address[1]}/set", handler
+    httpd.shutdown()
+    httpd.server_close()
+
+
+def test_a_download_stops_at_the_manifests_size_and_leaves_nothing(endless, tmp_path):
+    """Issue 16 case 3: a server streaming without end writes at most the listed size, once."""
+    url, handler = endless
+    cache = tmp_path / "cache"
+    with pytest.raises(ShardFormatError, match=r"server sends more than the 1048576 bytes the manifest lists"):
+        ShardSet.open(url, cache_dir=cache).get("train", 0)
+    assert shard_set_module.folder_bytes(cache) == 0 and not list(cache.rglob("*.tofg*"))
+    report = verify_shards(url)
+    assert not report.ok and "server sends more than the 1048576 bytes" in report.problems[0].reason
+
+
+def test_a_download_larger_than_the_cache_limit_is_not_started(endless, tmp_path):
+    url, handler = endless
+    cache = tmp_path / "cache"
+    with pytest.raises(shard_set_module.CacheFullError, match=r"shard-00000\.tofg: its 1048576 bytes would take the "
+                                                              r"cache .* over its limit of 1000000 bytes"):
+        ShardSet.open(url, cache_dir=cache, cache_max_bytes=10**6).get("train", 0)
+    report = verify_shards(url, max_download_bytes=10**6)
+    assert "more than the 1000000 bytes a download may take" in report.problems[0].reason
+    assert handler.sent == [] and shard_set_module.folder_bytes(cache) == 0
+
+
+def test_the_cache_limit_counts_what_the_cache_holds(served, tmp_path):
+    root, server = served
+    cache = tmp_path / "cache"
+    entries = ShardSet.open(root).shards("train")
+    limit = entries[0].bytes + entries[1].bytes + 400  # and two verified markers of about 170 bytes
+    ss = ShardSet.open(server.url, cache_dir=cache, cache_max_bytes=limit)
+    assert ids(ss.samples("train", worker=0, num_workers=6)) == [0, 1, 2, 3]
+    assert ids(ss.samples("train", worker=1, num_workers=6)) == [4, 5, 6]
+    with pytest.raises(shard_set_module.CacheFullError, match=r"remove old shards from it"):
+        list(ss.samples("train", worker=2, num_workers=6))
+    assert shard_set_module.folder_bytes(cache) <= limit
+    assert pickle.loads(pickle.dumps(ss)).cache_max_bytes == limit
+
+
+def test_a_local_set_writes_nothing_outside_itself(built, tmp_path, monkeypatch):
+    """Reading a local folder (no cache folder given) writes no cache or marker anywhere."""
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    before = sorted(p.relative_to(built) for p in built.rglob("*"))
+    with ShardSet.open(built) as ss:
+        assert ss.cache_dir is None and len(ids(ss.samples("train"))) == 20
+    assert not (tmp_path / "home").exists() and not (tmp_path / "xdg").exists()
+    assert sorted(p.relative_to(built) for p in built.rglob("*")) == before

@@ -4,7 +4,7 @@ that reads the file in large chunks."""
 from __future__ import annotations
 
 import os
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from types import TracebackType
 
@@ -12,6 +12,10 @@ import numpy as np
 
 from tofg_data.shards.format import (HEADER_SIZE, INDEX_ENTRY_SIZE, ShardFormatError, check_index, decode_frame,
                                      parse_header)
+
+# what a caller may run on each decoded sample (e.g. check and materialise it); a ValueError it
+# raises is re-raised as a ShardFormatError naming the shard and the sample
+Transform = Callable[[dict[str, np.ndarray]], dict[str, np.ndarray]]
 
 # sequential iteration reads this much (or one whole larger frame) at a time: large enough for few
 # syscalls, small enough that the chunk is still in L2 cache when its frames are decompressed (8 MiB
@@ -72,22 +76,41 @@ class ShardReader:
             raise ShardFormatError(self._where, f"file ends at byte {offset + got}, expected {offset + len(view)} "
                                                 "(truncated while open)")
 
-    def _decode(self, i: int, frame: bytes | memoryview) -> dict[str, np.ndarray]:
+    def _decode(self, i: int, frame: bytes | memoryview, transform: Transform | None = None) -> dict[str, np.ndarray]:
         crc32 = int(self._crcs[i]) if self._check_frames else None
-        return decode_frame(frame, size=int(self._sizes[i]), crc32=crc32, where=self._where, sample=i)
+        sample = decode_frame(frame, size=int(self._sizes[i]), crc32=crc32, where=self._where, sample=i)
+        if transform is None:
+            return sample
+        try:
+            return transform(sample)
+        except ShardFormatError:
+            raise
+        except ValueError as exc:  # the sample's tensors are well formed but not what the caller reads
+            raise ShardFormatError(self._where, str(exc), i) from None
 
-    def __getitem__(self, i: int) -> dict[str, np.ndarray]:
-        """Sample ``i`` (negative counts from the end) as a dict of arrays in stored order."""
+    def read(self, i: int, transform: Transform | None = None) -> dict[str, np.ndarray]:
+        """Sample ``i`` (negative counts from the end) as a dict of arrays in stored order, passed
+        through ``transform`` if given (its ValueErrors become ``ShardFormatError``s naming the
+        shard and sample)."""
         n = len(self)
         if not -n <= i < n:
             raise IndexError(f"{self._where}: sample {i} out of range (the shard holds {n})")
         i %= n
         start, end = int(self._offsets[i]), int(self._ends[i])
-        return self._decode(i, self._pread(start, end - start))
+        return self._decode(i, self._pread(start, end - start), transform)
+
+    def __getitem__(self, i: int) -> dict[str, np.ndarray]:
+        """Sample ``i`` (negative counts from the end) as a dict of arrays in stored order."""
+        return self.read(i)
 
     def __iter__(self) -> Iterator[dict[str, np.ndarray]]:
-        """Every sample in order, reading the file ``READ_CHUNK`` bytes (or one larger frame) at a
-        time into one reused buffer (no allocation per read, and the bytes stay in cache)."""
+        """Every sample in order (``stream``)."""
+        return self.stream()
+
+    def stream(self, transform: Transform | None = None) -> Iterator[dict[str, np.ndarray]]:
+        """Every sample in order, each through ``transform`` as in ``read``, reading the file
+        ``READ_CHUNK`` bytes (or one larger frame) at a time into one reused buffer (no allocation
+        per read, and the bytes stay in cache)."""
         buf = bytearray(min(READ_CHUNK, self._size))
         view = memoryview(buf)
         chunk_start, chunk_end = 0, 0
@@ -99,7 +122,7 @@ class ShardReader:
                     view = memoryview(buf)
                 chunk_start, chunk_end = start, min(start + len(buf), self._size)
                 self._preadinto(view[:chunk_end - chunk_start], chunk_start)
-            yield self._decode(i, view[start - chunk_start:end - chunk_start])
+            yield self._decode(i, view[start - chunk_start:end - chunk_start], transform)
 
     def close(self) -> None:
         """Close the file (idempotent)."""

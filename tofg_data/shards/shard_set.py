@@ -17,9 +17,11 @@ import numpy as np
 from tofg_data.atomic_files import atomic_output, write_text_atomic
 from tofg_data.shards.format import ShardFormatError
 from tofg_data.shards.manifest import Location, Manifest, ShardEntry, read_manifest
-from tofg_data.shards.reader import ShardReader
+from tofg_data.shards.reader import ShardReader, Transform
 
 _CHUNK = 8 << 20
+# what the cache of one remote set may hold, downloads included: a server can never write more
+DEFAULT_CACHE_MAX_BYTES = 64 * 10**9
 _MARKERS = ".verified"  # cache subfolder; shard paths never start with a dot, so never collide
 
 # (real path, inode, size, mtime_ns, sha256) of files hashed in this process: each is hashed at most once
@@ -47,19 +49,37 @@ def local_shard_path(root: Path, entry: ShardEntry) -> Path:
     return path
 
 
-def download(location: Location, entry: ShardEntry, dest: Path) -> tuple[int, str]:
-    """Stream ``entry`` of a remote set into ``dest``; return (bytes, sha256). Refuses, before
-    writing them, more bytes than the manifest lists (a server cannot fill the disk)."""
+class CacheFullError(OSError):
+    """A download that would take a shard cache over its size limit (``--cache-max-gb``)."""
+
+
+def download(location: Location, entry: ShardEntry, dest: Path, max_bytes: int) -> tuple[int, str]:
+    """Stream ``entry`` of a remote set into ``dest``; return (bytes, sha256). Refuses a shard the
+    manifest says is larger than ``max_bytes`` before asking for it, and stops as soon as the
+    server sends more than the manifest lists; ``dest`` is removed on any failure, so neither
+    a manifest nor a server can fill the disk."""
     where = location.name(entry.file)
+    if entry.bytes > max_bytes:
+        raise CacheFullError(f"{where}: the manifest says {entry.bytes} bytes, more than the {max_bytes} bytes "
+                             "a download may take (--cache-max-gb)")
     digest, n = hashlib.sha256(), 0
-    with location.open_remote(entry.file) as src, open(dest, "wb") as out:
-        while chunk := src.read(min(_CHUNK, entry.bytes + 1 - n)):
-            n += len(chunk)
-            if n > entry.bytes:
-                raise ShardFormatError(where, f"server sends more than the {entry.bytes} bytes the manifest lists")
-            digest.update(chunk)
-            out.write(chunk)
+    try:
+        with location.open_remote(entry.file) as src, open(dest, "wb") as out:
+            while chunk := src.read(min(_CHUNK, entry.bytes + 1 - n)):
+                n += len(chunk)
+                if n > entry.bytes:
+                    raise ShardFormatError(where, f"server sends more than the {entry.bytes} bytes the manifest lists")
+                digest.update(chunk)
+                out.write(chunk)
+    except BaseException:
+        dest.unlink(missing_ok=True)
+        raise
     return n, digest.hexdigest()
+
+
+def folder_bytes(folder: Path) -> int:
+    """Bytes of the files under ``folder`` (0 if there is none)."""
+    return sum(os.path.getsize(os.path.join(top, name)) for top, _, names in os.walk(folder) for name in names)
 
 
 def _marker_fields(key: tuple[str, int, int, int, str]) -> dict[str, object]:
@@ -94,21 +114,32 @@ class ShardSet:
     opened lazily, on first use. Picklable (open files are not carried over), so it can go to
     spawned DataLoader workers; each process verifies a shard at most once."""
 
-    def __init__(self, location: Location, manifest: Manifest, cache_dir: Path) -> None:
+    def __init__(self, location: Location, manifest: Manifest, cache_dir: Path | None,
+                 cache_max_bytes: int = DEFAULT_CACHE_MAX_BYTES) -> None:
+        if location.root is None and cache_dir is None:
+            raise ValueError(f"{location.text}: a remote shard set needs a cache folder")
+        if cache_max_bytes < 1:
+            raise ValueError(f"cache_max_bytes is {cache_max_bytes}; it must be >= 1")
         self._location = location
         self.manifest = manifest
-        self.cache_dir = Path(cache_dir)
+        self.cache_dir = Path(cache_dir) if cache_dir is not None else None
+        self.cache_max_bytes = cache_max_bytes
         self._readers: dict[str, ShardReader] = {}
         self._starts: dict[str, list[int]] = {}
 
     @classmethod
-    def open(cls, location: str | Path, *, cache_dir: Path | None = None) -> ShardSet:
+    def open(cls, location: str | Path, *, cache_dir: Path | None = None,
+             cache_max_bytes: int = DEFAULT_CACHE_MAX_BYTES) -> ShardSet:
         """Open the shard set at a local folder or an fsspec URL ("http://host:port/path",
         "s3://bucket/path", "file:///path"). ``cache_dir`` holds downloaded shards and verified
-        markers; by default ``~/.cache/tofg/shards/<hash of the location>``."""
+        markers; for a remote set by default ``~/.cache/tofg/shards/<hash of the location>``, for a
+        local one none (nothing is written; each process hashes each shard it uses once). The
+        cache may hold at most ``cache_max_bytes``: a download that would pass it is refused."""
         loc = Location.parse(location)
         manifest = read_manifest(loc.text if loc.url is not None else loc.root)
-        return cls(loc, manifest, Path(cache_dir) if cache_dir is not None else default_cache_dir(loc))
+        if cache_dir is None and loc.root is None:
+            cache_dir = default_cache_dir(loc)
+        return cls(loc, manifest, cache_dir, cache_max_bytes)
 
     @property
     def location(self) -> str:
@@ -145,11 +176,12 @@ class ShardSet:
         return shards[rank * num_workers + worker::world_size * num_workers]
 
     def samples(self, split: str, *, rank: int = 0, world_size: int = 1, worker: int = 0, num_workers: int = 1,
-                shuffle_seed: int | None = None) -> Iterator[dict[str, np.ndarray]]:
+                shuffle_seed: int | None = None, transform: Transform | None = None) -> Iterator[dict[str, np.ndarray]]:
         """Stream the samples of this (rank, worker)'s shards (``partition``). Without
         ``shuffle_seed``: manifest order, each shard read sequentially in large chunks. With it:
         shard order and the order inside each shard permuted deterministically by the seed (pass
-        a different seed per epoch, the same on every rank)."""
+        a different seed per epoch, the same on every rank). ``transform``: as in
+        ``ShardReader.read``."""
         shards = self.partition(split, rank=rank, world_size=world_size, worker=worker, num_workers=num_workers,
                                 shuffle_seed=shuffle_seed)  # here, not in the generator: bad arguments fail now
 
@@ -157,15 +189,16 @@ class ShardSet:
             for entry in shards:
                 reader = self.reader(entry)
                 if shuffle_seed is None:
-                    yield from reader
+                    yield from reader.stream(transform)
                 else:
                     for i in shuffled_order(shuffle_seed, entry.file, len(reader)):
-                        yield reader[int(i)]
+                        yield reader.read(int(i), transform)
 
         return stream()
 
-    def get(self, split: str, index: int) -> dict[str, np.ndarray]:
-        """Sample ``index`` of ``split``, counting through its shards in manifest order."""
+    def get(self, split: str, index: int, transform: Transform | None = None) -> dict[str, np.ndarray]:
+        """Sample ``index`` of ``split``, counting through its shards in manifest order
+        (``transform``: as in ``ShardReader.read``)."""
         shards = self.shards(split)
         starts = self._starts.get(split)
         if starts is None:
@@ -176,7 +209,7 @@ class ShardSet:
         if not 0 <= index < total:
             raise IndexError(f"sample {index} out of range: split {split!r} holds {total}")
         k = bisect.bisect_right(starts, index) - 1  # the last shard starting at or before index: skips empty ones
-        return self.reader(shards[k])[index - starts[k]]
+        return self.reader(shards[k]).read(index - starts[k], transform)
 
     def reader(self, entry: ShardEntry) -> ShardReader:
         """The open reader of ``entry``, fetched and verified on first use."""
@@ -191,6 +224,11 @@ class ShardSet:
             self._readers[entry.file] = reader
         return reader
 
+    def verified_samples(self, entry: ShardEntry) -> int:
+        """The sample count of ``entry`` read from the shard itself (fetched and verified now if
+        need be), never the manifest's claim alone: what anything sized by a count must use."""
+        return len(self.reader(entry))
+
     def fetch(self, entry: ShardEntry) -> Path:
         """A local path of ``entry`` whose content matches the manifest's sha256: the file itself
         for a local set, the cached copy (downloaded now if missing or damaged) for a remote one."""
@@ -201,6 +239,7 @@ class ShardSet:
                 raise FileNotFoundError(f"{path}: listed in the manifest, missing")
             self._verify(path, entry, where)
             return path
+        assert self.cache_dir is not None  # __init__ requires one for a remote set
         path = self.cache_dir / entry.file
         if path.exists():
             try:
@@ -208,8 +247,13 @@ class ShardSet:
                 return path
             except ShardFormatError:  # a damaged cached copy: fetch it again
                 path.unlink()
+        room = self.cache_max_bytes - folder_bytes(self.cache_dir)
+        if entry.bytes > room:
+            raise CacheFullError(f"{where}: its {entry.bytes} bytes would take the cache {self.cache_dir} over "
+                                 f"its limit of {self.cache_max_bytes} bytes ({max(room, 0)} left); raise "
+                                 "--cache-max-gb or remove old shards from it")
         with atomic_output(path) as tmp:
-            size, digest = download(self._location, entry, tmp)
+            size, digest = download(self._location, entry, tmp, room)
             if size != entry.bytes:
                 raise ShardFormatError(where, f"server sent {size} bytes, the manifest says {entry.bytes}; "
                                               "nothing cached")
@@ -219,8 +263,8 @@ class ShardSet:
         self._remember(path, entry)
         return path
 
-    def _marker(self, entry: ShardEntry) -> Path:
-        return self.cache_dir / _MARKERS / f"{entry.sha256}.json"
+    def _marker(self, entry: ShardEntry) -> Path | None:
+        return None if self.cache_dir is None else self.cache_dir / _MARKERS / f"{entry.sha256}.json"
 
     def _verify(self, path: Path, entry: ShardEntry, where: str) -> None:
         # cheap checks first: size, then this process's memo, then the marker of an earlier process
@@ -230,8 +274,9 @@ class ShardSet:
         key = (os.path.realpath(path), st.st_ino, st.st_size, st.st_mtime_ns, entry.sha256)
         if key in _VERIFIED:
             return
+        marker = self._marker(entry)
         try:
-            marked = json.loads(self._marker(entry).read_text(encoding="utf-8"))
+            marked = None if marker is None else json.loads(marker.read_text(encoding="utf-8"))
         except (OSError, ValueError):
             marked = None
         if marked == _marker_fields(key):
@@ -246,8 +291,11 @@ class ShardSet:
         st = os.stat(path)
         key = (os.path.realpath(path), st.st_ino, st.st_size, st.st_mtime_ns, entry.sha256)
         _VERIFIED.add(key)
+        marker = self._marker(entry)
+        if marker is None:  # a local set opened without a cache folder: nothing is written
+            return
         try:
-            write_text_atomic(self._marker(entry), json.dumps(_marker_fields(key), sort_keys=True))
+            write_text_atomic(marker, json.dumps(_marker_fields(key), sort_keys=True))
         except OSError:  # a read-only cache only costs re-hashing in the next process
             pass
 
@@ -265,7 +313,8 @@ class ShardSet:
         self.close()
 
     def __getstate__(self) -> dict:
-        return {"location": self._location, "manifest": self.manifest, "cache_dir": self.cache_dir}
+        return {"location": self._location, "manifest": self.manifest, "cache_dir": self.cache_dir,
+                "cache_max_bytes": self.cache_max_bytes}
 
     def __setstate__(self, state: dict) -> None:
-        self.__init__(state["location"], state["manifest"], state["cache_dir"])
+        self.__init__(state["location"], state["manifest"], state["cache_dir"], state["cache_max_bytes"])

@@ -9,8 +9,8 @@ from pathlib import Path
 
 from tofg_data.shards.format import ShardFormatError
 from tofg_data.shards.manifest import MANIFEST_NAME, Location, ShardEntry, read_manifest
-from tofg_data.shards.reader import ShardReader
-from tofg_data.shards.shard_set import download, local_shard_path, sha256_file
+from tofg_data.shards.reader import ShardReader, Transform
+from tofg_data.shards.shard_set import DEFAULT_CACHE_MAX_BYTES, download, local_shard_path, sha256_file
 
 
 @dataclass(frozen=True)
@@ -46,7 +46,7 @@ class VerifyReport:
                        "\n".join(f"  {p}" for p in self.problems))
 
 
-def _check_file(path: Path, entry: ShardEntry, sha256: str) -> tuple[int, list[Problem]]:
+def _check_file(path: Path, entry: ShardEntry, sha256: str, transform: Transform | None) -> tuple[int, list[Problem]]:
     """Samples decoded and problems of one local shard file whose content hashes to ``sha256``."""
     problems = []
     size = path.stat().st_size
@@ -66,18 +66,21 @@ def _check_file(path: Path, entry: ShardEntry, sha256: str) -> tuple[int, list[P
                                                       f"{entry.samples}"))
         for i in range(len(reader)):  # one by one, not streamed: a bad sample must not hide the ones after it
             try:
-                reader[i]
+                reader.read(i, transform)
                 decoded += 1
             except ShardFormatError as exc:
                 problems.append(Problem(entry.file, exc.sample, exc.reason))
     return decoded, problems
 
 
-def verify_shards(location: str | Path) -> VerifyReport:
+def verify_shards(location: str | Path, *, transform: Transform | None = None,
+                  max_download_bytes: int = DEFAULT_CACHE_MAX_BYTES) -> VerifyReport:
     """Check the shard set at a local folder or URL: the manifest parses and validates; each
-    shard exists (remote ones are downloaded to a temporary folder, one at a time), has the
-    manifest's size, sha256 and sample count, has a valid header and index, and every sample
-    decodes. A damaged shard is still decoded, so its bad samples are named."""
+    shard exists (remote ones are downloaded to a temporary folder, one at a time, each of at
+    most ``max_download_bytes``), has the manifest's size, sha256 and sample count, has a valid
+    header and index, and every sample decodes and passes ``transform`` (what the reader of the
+    set will run on it, e.g. ``materialise``). A damaged shard is still decoded, so its bad
+    samples are named."""
     loc = Location.parse(location)
     try:
         manifest = read_manifest(loc.text if loc.url is not None else loc.root)
@@ -97,8 +100,8 @@ def verify_shards(location: str | Path) -> VerifyReport:
                     digest = sha256_file(path)
                 else:
                     path = Path(tmp) / "shard"
-                    digest = download(loc, entry, path)[1]
-                decoded, found = _check_file(path, entry, digest)
+                    digest = download(loc, entry, path, max_download_bytes)[1]
+                decoded, found = _check_file(path, entry, digest, transform)
             except ShardFormatError as exc:
                 decoded, found = 0, [Problem(entry.file, exc.sample, exc.reason)]
             except OSError as exc:

@@ -15,9 +15,14 @@ Stored instead of ``node_features``, ``edge_index`` and ``edge_type``:
 
 from __future__ import annotations
 
+import json
+import math
+import os
+
 import numpy as np
 
-from tofg_data.tofg.sample import FEATURE, NODE_FEATURES, TENSORS, EdgeType
+from tofg_data.tofg.errors import SampleFormatError
+from tofg_data.tofg.sample import AGENT_FEATURES, FEATURE, LANE_FEATURES, NODE_FEATURES, TENSORS, EdgeType
 
 STATIC_COLUMNS = [FEATURE[c] for c in ("mid_x", "mid_y", "vec_x", "vec_y", "on_route")]
 OCCUPANT_COLUMNS = [FEATURE[c] for c in ("flow_vx", "flow_vy", "flow_yaw", "flow_yaw_rate", "occupant_is_ego")]
@@ -25,6 +30,140 @@ LIGHT_COLUMNS = slice(FEATURE["tl_red"], FEATURE["tl_none"] + 1)
 FACTORISED = ("static_nodes", "frame_time_s", "lights", "occupied_index", "occupied_values", "static_edge_index",
               "static_edge_type", "dynamic_edge_index", "dynamic_edge_type")
 _MATERIAL = ("node_features", "edge_index", "edge_type")
+
+# The most bytes the tensors of one materialised sample may take: by default the format's limit on
+# one decoded record (tofg_data/shards/format.py MAX_SAMPLE_BYTES), so a factorised sample can never
+# describe more than the materialised storage could have held. TOFG_MAX_SAMPLE_MB lowers or raises it.
+MAX_SAMPLE_MB_ENV = "TOFG_MAX_SAMPLE_MB"
+DEFAULT_MAX_SAMPLE_BYTES = 1 << 28
+# stored dtype and (dimension names) of each factorised tensor; a name fixed by an int is that size
+_FACTORISED_LAYOUT: dict[str, tuple[np.dtype, tuple[str | int, ...]]] = {
+    "static_nodes": (np.dtype(np.float32), ("N", len(STATIC_COLUMNS))),
+    "frame_time_s": (np.dtype(np.float32), ("T",)),
+    "lights": (np.dtype(np.uint8), ("T", "N")),
+    "occupied_index": (np.dtype(np.int32), ("K",)),
+    "occupied_values": (np.dtype(np.float32), ("K", len(OCCUPANT_COLUMNS))),
+    "static_edge_index": (np.dtype(np.int32), (2, "Es")),
+    "static_edge_type": (np.dtype(np.uint8), ("Es",)),
+    "dynamic_edge_index": (np.dtype(np.int32), (2, "Ed")),
+    "dynamic_edge_type": (np.dtype(np.uint8), ("Ed",)),
+}
+# the same for the materialised tensors (sample.TENSORS); M = T * N nodes of all frames
+_MATERIAL_LAYOUT: dict[str, tuple[str | int, ...]] = {
+    "node_features": ("M", len(NODE_FEATURES)), "edge_index": (2, "E"), "edge_type": ("E",),
+    "ego_nodes": ("Ke",), "target": ("F", 3), "agent_history": ("A", "T", len(AGENT_FEATURES)),
+    "agent_valid": ("A", "T"), "lane_features": ("L", len(LANE_FEATURES)), "lane_edge_index": (2, "El"),
+    "lane_edge_type": ("El",), "lane_ids": ("L",), "provenance": ("P",),
+}
+
+
+def max_sample_bytes() -> int:
+    """The limit on one materialised sample's bytes: ``$TOFG_MAX_SAMPLE_MB`` MiB, else 256 MiB."""
+    text = os.environ.get(MAX_SAMPLE_MB_ENV)
+    if not text:
+        return DEFAULT_MAX_SAMPLE_BYTES
+    try:
+        mb = float(text)
+    except ValueError:
+        mb = math.nan
+    if not 0 < mb < 1 << 40:
+        raise ValueError(f"${MAX_SAMPLE_MB_ENV} is {text!r}, not a positive number of MiB")
+    return int(mb * (1 << 20))
+
+
+def _shapes(stored: dict[str, np.ndarray], layout: dict[str, tuple[np.dtype, tuple[str | int, ...]]]) -> dict[str, int]:
+    """Check that every tensor of ``layout`` is there with its dtype and rank, and that the sizes its
+    dimension names share agree; return the size of each name."""
+    sizes: dict[str, int] = {}
+    for name, (dtype, dims) in layout.items():
+        value = stored.get(name)
+        if not isinstance(value, np.ndarray):
+            raise SampleFormatError(f"tensor {name!r} is missing")
+        if value.dtype != dtype or value.ndim != len(dims):
+            raise SampleFormatError(f"tensor {name!r} is {value.dtype} {value.shape}; a sample holds "
+                                    f"{dtype} of {len(dims)} dimensions {dims}")
+        for dim, size in zip(dims, value.shape):
+            expected = dim if isinstance(dim, int) else sizes.setdefault(dim, size)
+            if size != expected:
+                raise SampleFormatError(f"tensor {name!r} has shape {value.shape}: dimension {dim} is {expected} "
+                                        "elsewhere in the sample")
+    return sizes
+
+
+def _in_range(stored: dict[str, np.ndarray], name: str, low: int, high: int) -> None:
+    values = stored[name]
+    if values.size and (int(values.min()) < low or int(values.max()) >= high):
+        raise SampleFormatError(f"tensor {name!r} holds values outside [{low}, {high})")
+
+
+def _finite(stored: dict[str, np.ndarray], names: tuple[str, ...]) -> None:
+    bad = next((n for n in names if not np.isfinite(stored[n]).all()), None)
+    if bad is not None:
+        raise SampleFormatError(f"tensor {bad!r} holds NaN or infinity")
+
+
+def _check_common(stored: dict[str, np.ndarray], sizes: dict[str, int]) -> None:
+    """The checks shared by both forms, on the tensors that pass through materialise unchanged."""
+    if sizes["A"] < 1:
+        raise SampleFormatError("no agent rows: the ego's comes first in every sample")
+    _in_range(stored, "lane_edge_index", 0, sizes["L"])
+    _in_range(stored, "lane_edge_type", 0, len(EdgeType))
+    _finite(stored, ("target", "agent_history", "lane_features"))
+    try:
+        provenance = json.loads(stored["provenance"].tobytes().decode("utf-8"))
+    except (UnicodeDecodeError, ValueError, RecursionError):
+        provenance = None
+    if not isinstance(provenance, dict):
+        raise SampleFormatError("tensor 'provenance' is not the UTF-8 JSON of an object")
+
+
+def _check_size(nbytes: int, limit: int) -> None:
+    if nbytes > limit:
+        raise SampleFormatError(f"materialised, the sample would take {nbytes} bytes; the limit is {limit} "
+                                f"(${MAX_SAMPLE_MB_ENV})")
+
+
+def check_materialised(sample: dict[str, np.ndarray], max_bytes: int | None = None) -> None:
+    """Refuse (``SampleFormatError``) a materialised sample that training could not use as it is:
+    every tensor of ``sample.TENSORS`` with its dtype and a shape that agrees with the others
+    (T frames of N nodes, the target's 12 steps), every index in range, every float finite, the
+    provenance an object, and at most ``max_bytes`` (default ``max_sample_bytes()``) in all."""
+    sizes = _shapes(sample, {name: (dtype, _MATERIAL_LAYOUT[name]) for name, (dtype, _) in TENSORS.items()})
+    _check_size(sum(sample[name].nbytes for name in TENSORS), max_sample_bytes() if max_bytes is None else max_bytes)
+    if sizes["T"] < 1 or sizes["M"] % sizes["T"]:
+        raise SampleFormatError(f"{sizes['M']} nodes are not a whole number of nodes for each of {sizes['T']} frames")
+    _in_range(sample, "edge_index", 0, sizes["M"])
+    _in_range(sample, "edge_type", 0, len(EdgeType))
+    _in_range(sample, "ego_nodes", 0, sizes["M"])
+    _finite(sample, ("node_features",))
+    _check_common(sample, sizes)
+
+
+def _check_factorised(stored: dict[str, np.ndarray], max_bytes: int) -> None:
+    """Refuse a factorised form that ``materialise`` could not expand exactly within ``max_bytes``:
+    checked from its shapes alone before anything is allocated, then its values."""
+    sizes = _shapes(stored, {**_FACTORISED_LAYOUT, **{name: (dtype, _MATERIAL_LAYOUT[name])
+                                                      for name, (dtype, _) in TENSORS.items() if name not in _MATERIAL}})
+    t, n, edges = sizes["T"], sizes["N"], sizes["Es"] * sizes["T"] + sizes["Ed"]
+    if stored["agent_valid"].shape[1] != t:
+        raise SampleFormatError(f"frame_time_s has {t} frames, agent_valid {stored['agent_valid'].shape[1]}")
+    rest = sum(stored[name].nbytes for name in TENSORS if name not in _MATERIAL)
+    # node_features (T N, 16) float32, edge_index (2, E) int32 and edge_type (E,) uint8
+    _check_size(t * n * len(NODE_FEATURES) * 4 + edges * 9 + rest, max_bytes)
+    _in_range(stored, "lights", 0, LIGHT_COLUMNS.stop - LIGHT_COLUMNS.start)
+    occupied = stored["occupied_index"]
+    _in_range(stored, "occupied_index", 0, t * n)
+    if occupied.size > 1 and not (np.diff(occupied) > 0).all():
+        raise SampleFormatError("tensor 'occupied_index' is not strictly ascending")
+    _in_range(stored, "static_edge_index", 0, n)
+    _in_range(stored, "static_edge_type", 0, EdgeType.INTERACT)
+    if stored["static_edge_type"].size > 1 and not (np.diff(stored["static_edge_type"]) >= 0).all():
+        raise SampleFormatError("tensor 'static_edge_type' is not sorted")
+    _in_range(stored, "dynamic_edge_index", 0, t * n)
+    _in_range(stored, "dynamic_edge_type", EdgeType.INTERACT, EdgeType.TEMPORAL + 1)
+    _in_range(stored, "ego_nodes", 0, t * n)
+    _finite(stored, ("static_nodes", "frame_time_s", "occupied_values"))
+    _check_common(stored, sizes)
 
 
 def is_factorised(stored: dict[str, np.ndarray]) -> bool:
@@ -63,10 +202,16 @@ def factorise(sample: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     return stored
 
 
-def materialise(stored: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """The tensors of ``sample.TENSORS`` from a factorised form (a materialised one passes through)."""
+def materialise(stored: dict[str, np.ndarray], max_bytes: int | None = None) -> dict[str, np.ndarray]:
+    """The tensors of ``sample.TENSORS`` from a factorised form (a materialised one passes through,
+    checked by ``check_materialised``). Stored tensors are untrusted: every shape, index and value
+    is checked, and the output's size bounded by ``max_bytes`` (default ``max_sample_bytes()``),
+    before anything is allocated; a sample that fails raises ``SampleFormatError``."""
+    limit = max_sample_bytes() if max_bytes is None else max_bytes
     if not is_factorised(stored):
+        check_materialised(stored, limit)
         return stored
+    _check_factorised(stored, limit)
     static, lights = stored["static_nodes"], stored["lights"]
     t, n = lights.shape
     x = np.zeros((t, n, len(NODE_FEATURES)), dtype=np.float32)

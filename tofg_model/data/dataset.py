@@ -20,7 +20,8 @@ machine and for any timing):
 
 DDP ranks must run the same number of optimizer steps, or the gradient all-reduce hangs. With
 ``equalise=True`` (training) every rank stops after ``min`` over ranks of its batch count, computed
-from the manifest's sample counts and the partition: the surplus batches (the last rounds of the
+from the shards' own sample counts (opened and verified first, never the manifest's claim alone: a
+lying manifest cannot size anything) and the partition: the surplus batches (the last rounds of the
 fuller ranks) are left out of that epoch; a new shard shuffle each epoch leaves out different ones.
 Evaluation (``equalise=False``) reads every sample exactly once.
 
@@ -38,6 +39,7 @@ from typing import TypeVar
 import numpy as np
 from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 
+from tofg_data.shards.format import ShardFormatError
 from tofg_data.shards.manifest import ShardEntry
 from tofg_data.shards.shard_set import ShardSet, shuffled_order
 from tofg_data.tofg.factorised import materialise
@@ -90,8 +92,10 @@ class ShardBatches(IterableDataset):
                  equalise: bool = False) -> None:
         if split not in shard_set.splits:
             raise ValueError(f"{shard_set.location} has no split {split!r} (it has {', '.join(shard_set.splits)})")
-        if batch_size < 1 or buffer_size < 1 or num_workers < 0:
-            raise ValueError("batch_size and buffer_size must be >= 1, num_workers >= 0")
+        for name, value, minimum in (("batch size", batch_size, 1), ("shuffle buffer size", buffer_size, 1),
+                                     ("number of DataLoader workers", num_workers, 0)):
+            if value < minimum:
+                raise ValueError(f"the {name} is {value}; it must be >= {minimum}")
         self.shard_set = shard_set
         self.split = split
         self.batch_size = batch_size
@@ -126,9 +130,11 @@ class ShardBatches(IterableDataset):
                                         num_workers=self.slots, shuffle_seed=self._shard_seed())
 
     def worker_batches(self, rank: int | None = None) -> list[int]:
-        """Batches each worker of ``rank`` (default: this one) makes this epoch, from the manifest."""
+        """Batches each worker of ``rank`` (default: this one) makes this epoch, from the verified
+        sample counts of its shards."""
         rank = self.rank if rank is None else rank
-        return [-(-sum(e.samples for e in self._partition(rank, w)) // self.batch_size) for w in range(self.slots)]
+        return [-(-sum(map(self.shard_set.verified_samples, self._partition(rank, w))) // self.batch_size)
+                for w in range(self.slots)]
 
     def steps(self) -> int:
         """Batches of this rank's epoch before any skip: its own count, or with ``equalise`` the
@@ -149,8 +155,8 @@ class ShardBatches(IterableDataset):
     def references(self, worker: int) -> list[SampleRef]:
         """The (shard, sample index) order that ``worker`` of this rank batches this epoch."""
         shard_seed = self._shard_seed()
-        refs = [(e, int(i)) for e in self._partition(self.rank, worker)
-                for i in (range(e.samples) if shard_seed is None else shuffled_order(shard_seed, e.file, e.samples))]
+        refs = [(e, int(i)) for e, n in ((e, self.shard_set.verified_samples(e)) for e in self._partition(self.rank, worker))
+                for i in (range(n) if shard_seed is None else shuffled_order(shard_seed, e.file, n))]
         if shard_seed is None:
             return refs
         bits = np.random.PCG64(np.random.SeedSequence([self.seed, self.epoch, self.rank, worker]))
@@ -170,16 +176,34 @@ class ShardBatches(IterableDataset):
         mine = [j for w, j in order[self.skip:self.steps()] if w == worker]
         refs = self.references(worker)
         size = self.batch_size
-        for j in mine:
-            yield collate([materialise(self.shard_set.reader(entry)[index])
-                           for entry, index in refs[j * size:(j + 1) * size]])
+        try:
+            for j in mine:
+                yield collate([self.shard_set.reader(entry).read(index, materialise)
+                               for entry, index in refs[j * size:(j + 1) * size]])
+        except ShardFormatError as exc:
+            if info is None:
+                raise
+            # the DataLoader would rebuild the error from its traceback text; the main process
+            # raises it as it is (_Loader)
+            yield exc
+
+
+class _Loader(DataLoader):
+    """A DataLoader that raises, as itself, a ``ShardFormatError`` that a worker handed over."""
+
+    def __iter__(self) -> Iterator[TofgBatch]:
+        for batch in super().__iter__():
+            if isinstance(batch, ShardFormatError):
+                raise batch
+            yield batch
 
 
 def make_loader(dataset: ShardBatches, *, pin_memory: bool = False) -> DataLoader:
     """The DataLoader of ``dataset``: its worker count, whole batches from the workers (no
-    re-batching), workers made anew each epoch so they see ``set_epoch``."""
-    return DataLoader(dataset, batch_size=None, num_workers=dataset.num_workers, pin_memory=pin_memory,
-                      worker_init_fn=_ignore_interrupts if dataset.num_workers else None)
+    re-batching), workers made anew each epoch so they see ``set_epoch``. A bad sample read in
+    a worker is raised in the main process as the ``ShardFormatError`` naming it."""
+    return _Loader(dataset, batch_size=None, num_workers=dataset.num_workers, pin_memory=pin_memory,
+                   worker_init_fn=_ignore_interrupts if dataset.num_workers else None)
 
 
 def _ignore_interrupts(worker_id: int) -> None:
