@@ -13,23 +13,24 @@ from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn, T
 from rich.markup import escape
 from rich.table import Table
 
+from cli.common import CACHE_MAX_GB, CACHE_MAX_HELP, cache_max_bytes, error_boundary, print_error
 from tofg_data.nuplan.errors import NuPlanFormatError
 from tofg_data.nuplan.locations import LOCATIONS
 
+console = Console()
+if not console.is_terminal:  # logs and CI: wide enough that report tables stay readable
+    console = Console(width=200)
 app = typer.Typer(
     help="TOFG data pipeline: nuPlan logs -> Parquet scenes -> scenarios -> TOFG shards.",
     no_args_is_help=True,
     add_completion=False,
+    cls=error_boundary(console),
 )
-console = Console()
-if not console.is_terminal:  # logs and CI: wide enough that report tables stay readable
-    console = Console(width=200)
 LOCATION_NAMES = ", ".join(loc.map_name for loc in LOCATIONS)
 
 
 def _error(message: object) -> None:
-    """An error line; the message is printed as text (paths and reasons may hold brackets)."""
-    console.print(f"[red]error:[/red] {escape(str(message))}")
+    print_error(console, message)
 
 
 def _table(title: str, columns: Sequence[str], text: Collection[str] = ()) -> Table:
@@ -444,14 +445,20 @@ def build(
 @app.command()
 def verify(
     shards: str = typer.Argument(..., help="Shard set: a folder or an fsspec URL (http://..., s3://...)."),
+    cache_max_gb: float = typer.Option(CACHE_MAX_GB, "--cache-max-gb",
+                                       help="Largest shard downloaded (one at a time, to a temporary folder), in GB."),
 ) -> None:
     """Check a shard set: the manifest, every shard's size, sha256 and structure, and that every
-    sample decodes. Names each shard (and sample) that is wrong; exit code 1 if any."""
+    sample decodes and holds a TOFG sample that training can use as it is (shapes, index ranges,
+    finite values, size once materialised). Names each shard (and sample) that is wrong; exit
+    code 1 if any. A set that verify passes can be trained on."""
     from tofg_data.shards.format import ShardFormatError
     from tofg_data.shards.verify import verify_shards
+    from tofg_data.tofg.factorised import materialise
 
+    max_bytes = cache_max_bytes(console, cache_max_gb)
     try:
-        report = verify_shards(shards)
+        report = verify_shards(shards, transform=materialise, max_download_bytes=max_bytes)
     except (ShardFormatError, OSError, ValueError) as exc:
         _error(exc)
         raise typer.Exit(1) from None
@@ -464,14 +471,17 @@ def verify(
 def inspect_cmd(
     shards: str = typer.Argument(..., help="Shard set: a folder or an fsspec URL."),
     max_samples: int = typer.Option(2000, "--max-samples", min=1, help="Samples decoded per split for the statistics."),
+    cache_max_gb: float = typer.Option(CACHE_MAX_GB, "--cache-max-gb", help=CACHE_MAX_HELP),
 ) -> None:
     """What a shard set holds: samples per split and kind, nodes and edges per sample, bytes per
-    sample, the config and the sources it was built from."""
+    sample, the config and the sources it was built from. A local folder is read in place
+    (nothing is written); a remote set is cached under ~/.cache/tofg/shards."""
     from tofg_data.build.inspection import inspect_shards
     from tofg_data.shards.format import ShardFormatError
 
+    max_bytes = cache_max_bytes(console, cache_max_gb)
     try:
-        report = inspect_shards(shards, max_samples=max_samples)
+        report = inspect_shards(shards, max_samples=max_samples, cache_max_bytes=max_bytes)
     except (ShardFormatError, OSError, ValueError) as exc:
         _error(exc)
         raise typer.Exit(1) from None

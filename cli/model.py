@@ -11,21 +11,23 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
+from cli.common import CACHE_MAX_GB, CACHE_DIR_HELP, CACHE_MAX_HELP, cache_max_bytes, error_boundary, print_error
+
+console = Console()
+if not console.is_terminal:  # logs and CI: wide enough that tables and progress lines stay readable
+    console = Console(width=160)
 app = typer.Typer(
     help="TOFG models: stream TOFG shards to train and evaluate TOFG-GAT and the baselines.",
     no_args_is_help=True,
     add_completion=False,
+    cls=error_boundary(console),
 )
-console = Console()
 BUDGET_HELP = ("Training budget: paper (Adam lr 1e-5, batch 3, 60 epochs), cpu (what a 2-core machine finishes; "
                "tofg_model/budget.py) or smoke (tests); explicit flags override its fields.")
-if not console.is_terminal:  # logs and CI: wide enough that tables and progress lines stay readable
-    console = Console(width=160)
 
 
 def _error(message: object) -> None:
-    """An error line; the message is printed as text (paths and reasons may hold brackets)."""
-    console.print(f"[red]error:[/red] {escape(str(message))}")
+    print_error(console, message)
 
 
 @app.callback()
@@ -64,7 +66,8 @@ def train(
     buffer_size: int | None = typer.Option(None, "--buffer-size", help="Shuffle buffer, samples (default 256)."),
     device: str = typer.Option("auto", "--device", help="auto (CUDA if available), cpu or cuda."),
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last.pt."),
-    cache_dir: Path | None = typer.Option(None, "--cache-dir", help="Cache of downloaded shards."),
+    cache_dir: Path | None = typer.Option(None, "--cache-dir", help=CACHE_DIR_HELP),
+    cache_max_gb: float = typer.Option(CACHE_MAX_GB, "--cache-max-gb", help=CACHE_MAX_HELP),
 ) -> None:
     """Train a model on TOFG shards, by the paper's protocol unless a --budget or flags say otherwise.
 
@@ -86,7 +89,8 @@ def train(
         if model_config is not None:
             given["model_config"] = json.loads(model_config)
         config = run_config(out, given, resume)
-        run_training(shards, out, config, resume=resume, device=device, cache_dir=cache_dir, console=console)
+        run_training(shards, out, config, resume=resume, device=device, cache_dir=cache_dir,
+                     cache_max_bytes=cache_max_bytes(console, cache_max_gb), console=console)
     except TrainingInterrupted as stopped:
         if os.environ.get("RANK", "0") == "0":  # under torchrun every rank stops; one says so
             console.print(f"[yellow]{escape(str(stopped))}[/yellow]")
@@ -104,10 +108,12 @@ def evaluate(
                                          help="Instead of a checkpoint, a reference predictor: constant-velocity, "
                                               "constant-turn-rate or stationary."),
     split: str = typer.Option("test", "--split", help="Split to evaluate."),
-    batch_size: int | None = typer.Option(None, "--batch-size", help="Samples per batch (default: the training one)."),
-    workers: int = typer.Option(0, "--workers", help="DataLoader workers."),
+    batch_size: int | None = typer.Option(None, "--batch-size", min=1,
+                                          help="Samples per batch (default: the training one)."),
+    workers: int = typer.Option(0, "--workers", min=0, help="DataLoader workers."),
     device: str = typer.Option("auto", "--device", help="auto (CUDA if available), cpu or cuda."),
-    cache_dir: Path | None = typer.Option(None, "--cache-dir", help="Cache of downloaded shards."),
+    cache_dir: Path | None = typer.Option(None, "--cache-dir", help=CACHE_DIR_HELP),
+    cache_max_gb: float = typer.Option(CACHE_MAX_GB, "--cache-max-gb", help=CACHE_MAX_HELP),
 ) -> None:
     """Evaluate a checkpoint, or a reference predictor (--model), on a split: ADE, FDE (m), AHE,
     FHE (rad), and minADE / minFDE over the proposals of a multi-mode model.
@@ -121,13 +127,14 @@ def evaluate(
     if (checkpoint is None) == (reference is None):
         _error("give either --checkpoint or --model (a reference predictor)")
         raise typer.Exit(2)
+    cache = {"cache_dir": cache_dir, "cache_max_bytes": cache_max_bytes(console, cache_max_gb)}
     try:
         if checkpoint is not None:
             result = evaluate_checkpoint(checkpoint, shards, split, device=device, batch_size=batch_size,
-                                         workers=workers, cache_dir=cache_dir)
+                                         workers=workers, **cache)
         else:
-            result = evaluate_reference(reference, shards, split, device=device, batch_size=batch_size or 16,
-                                        workers=workers, cache_dir=cache_dir)
+            result = evaluate_reference(reference, shards, split, device=device,
+                                        batch_size=16 if batch_size is None else batch_size, workers=workers, **cache)
     except (ValueError, OSError) as exc:
         _error(exc)
         raise typer.Exit(2) from None
@@ -155,9 +162,10 @@ def compare(
     split: str = typer.Option("test", "--split", help="Split evaluated (val if the shards have no test split)."),
     model_configs: str | None = typer.Option(None, "--model-configs",
                                              help="""JSON of per-model settings: '{"tofg-gat": {"hidden": 64}}'."""),
-    workers: int = typer.Option(0, "--workers", help="DataLoader workers."),
+    workers: int = typer.Option(0, "--workers", min=0, help="DataLoader workers."),
     device: str = typer.Option("auto", "--device", help="auto (CUDA if available), cpu or cuda."),
-    cache_dir: Path | None = typer.Option(None, "--cache-dir", help="Cache of downloaded shards."),
+    cache_dir: Path | None = typer.Option(None, "--cache-dir", help=CACHE_DIR_HELP),
+    cache_max_gb: float = typer.Option(CACHE_MAX_GB, "--cache-max-gb", help=CACHE_MAX_HELP),
 ) -> None:
     """Train and evaluate every model on the same shards, seeds and budget, evaluate the reference
     predictors (constant velocity, constant turn rate, stationary) on the same split, and write the
@@ -176,7 +184,8 @@ def compare(
         config = CompareConfig(models=parse_models(models), seeds=tuple(int(s) for s in seeds.split(",")),
                                **{**named_budget(budget).settings(), **overrides}, workers=workers, split=split,
                                model_configs=json.loads(model_configs) if model_configs else {})
-        report = run_compare(shards, out, config, device=device, cache_dir=cache_dir, console=console)
+        report = run_compare(shards, out, config, device=device, cache_dir=cache_dir,
+                             cache_max_bytes=cache_max_bytes(console, cache_max_gb), console=console)
     except TrainingInterrupted as stopped:  # the run in progress saved its last.pt: the same command resumes
         console.print(f"[yellow]{escape(str(stopped))}[/yellow]; run the same compare again to resume")
         raise typer.Exit(130) from None
