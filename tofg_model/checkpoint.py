@@ -15,11 +15,16 @@ Layout (``FORMAT``)::
 
 No RNG state is stored: every training step seeds torch from (seed, epoch, step, rank), so a
 resumed run draws what the uninterrupted one would have.
+
+A checkpoint from someone else is untrusted input: ``load_checkpoint`` checks every field of
+the layout above (types and ranges) and ``model_from_checkpoint`` every tensor's name and shape
+against the model its config builds (built first on torch's "meta" device, which allocates
+nothing) before anything is loaded. Every failure is a ``CheckpointError`` naming the file.
 """
 
 from __future__ import annotations
 
-import pickle
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +36,21 @@ from tofg_data.shards.manifest import Manifest
 from tofg_model.models import build_model
 
 FORMAT = "tofg-model-checkpoint/1"
+# the most parameters a model may have, whether from a checkpoint or --model-config: 2^27 (512 MiB
+# of float32 weights, 1.5 GiB with Adam's state) is over 200 times the paper's TOFG-GAT
+MAX_PARAMETERS = 1 << 27
+# the fields of a checkpoint that are read, and their types; a nested dict is a nested layout
+# (float fields accept ints: JSON and torch keep 0 for 0.0)
+_LAYOUT: dict[str, Any] = {
+    "format": str,
+    "model": {"name": str, "config": dict, "state": dict},
+    "optimizer": {"state": dict, "param_groups": list},
+    "train_config": {"batch_size": int, "heading_weight": float},  # what evaluate reads; train checks all
+    "data": {"location": str, "config_hash": str, "tofg": dict},
+    "progress": {"epoch": int, "batches_done": int, "world_size": int, "train_loss_sum": float, "train_samples": int,
+                 "seconds": float},
+    "best": {"val_loss": float, "epoch": int},
+}
 
 
 class CheckpointError(ValueError):
@@ -48,19 +68,47 @@ def save_checkpoint(path: Path, checkpoint: dict[str, Any]) -> None:
 
 
 def load_checkpoint(path: Path) -> dict[str, Any]:
-    """Read a checkpoint with ``weights_only=True``, tensors onto the CPU."""
+    """Read a checkpoint with ``weights_only=True``, tensors onto the CPU, and check its layout:
+    every field that is read has its type, and counts are >= 0 (``CheckpointError`` otherwise)."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no checkpoint there")
     try:
-        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
-    # what torch raises for a foreign file, or one holding anything but tensors and plain values
-    except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError) as error:
-        raise CheckpointError(f"{path}: not a loadable checkpoint ({error})") from error
+        with warnings.catch_warnings():  # torch warns about pickle protocols of files it then refuses
+            warnings.simplefilter("ignore")
+            checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+    # A foreign file makes torch's unpickler raise almost anything (KeyError for a text file). Its
+    # own message is not passed on: it suggests weights_only=False, which would run the file's code.
+    except Exception as error:
+        raise CheckpointError(f"{path}: not a loadable checkpoint: torch.load refuses it ({type(error).__name__}; "
+                              f"a {FORMAT} checkpoint holds tensors and plain values only, and nothing else is "
+                              "ever unpickled)") from None
     if not isinstance(checkpoint, dict) or checkpoint.get("format") != FORMAT:
         found = checkpoint.get("format") if isinstance(checkpoint, dict) else type(checkpoint).__name__
         raise CheckpointError(f"{path}: not a {FORMAT} checkpoint (format {found!r})")
+    _check_layout(checkpoint, _LAYOUT, str(path), "")
+    for name, value in checkpoint["model"]["state"].items():
+        if not isinstance(name, str) or not isinstance(value, torch.Tensor):
+            raise CheckpointError(f"{path}: model.state[{name!r}] is not a named tensor")
+    _check_weights(checkpoint, path)
     return checkpoint
+
+
+def _check_layout(value: dict[str, Any], layout: dict[str, Any], path: str, prefix: str) -> None:
+    for key, kind in layout.items():
+        where = f"{prefix}{key}"
+        if key not in value:
+            raise CheckpointError(f"{path}: no {where!r} in the checkpoint")
+        field = value[key]
+        if isinstance(kind, dict):
+            if not isinstance(field, dict):
+                raise CheckpointError(f"{path}: {where!r} is a {type(field).__name__}, not a dict")
+            _check_layout(field, kind, path, f"{where}.")
+        elif kind is float:
+            if not isinstance(field, (int, float)) or isinstance(field, bool):
+                raise CheckpointError(f"{path}: {where!r} is {field!r}, not a number")
+        elif not isinstance(field, kind) or isinstance(field, bool) or (kind is int and field < 0):
+            raise CheckpointError(f"{path}: {where!r} is {field!r}, not {'an int >= 0' if kind is int else kind.__name__}")
 
 
 def data_identity(location: str, manifest: Manifest) -> dict[str, Any]:
@@ -93,11 +141,82 @@ def check_shards(checkpoint: dict[str, Any], location: str, manifest: Manifest) 
                                  f"({checkpoint['data']['location']}): " + "; ".join(differences))
 
 
+def _meta_model(name: str, config: dict[str, Any] | None) -> nn.Module:
+    """The model ``build_model`` makes, on the "meta" device: shapes without memory, and the global
+    RNG left as it was (so a real build after it draws the same weights). ``ValueError`` for a
+    config that is not a dict of valid settings, or a model over ``MAX_PARAMETERS``."""
+    if config is not None and not isinstance(config, dict):
+        raise ValueError(f"the model config is a {type(config).__name__}, not a JSON object of settings")
+    with torch.random.fork_rng(devices=[]), torch.device("meta"):
+        model = build_model(name, config)
+    parameters = sum(p.numel() for p in model.parameters())
+    if parameters > MAX_PARAMETERS:
+        raise ValueError(f"model {name!r} with config {config} would have {parameters:,} parameters; at most "
+                         f"{MAX_PARAMETERS:,}")
+    return model
+
+
+def bounded_model(name: str, config: dict[str, Any] | None = None) -> nn.Module:
+    """``build_model(name, config)``, refused (``ValueError``) before anything is allocated if the
+    config is not a dict or the model would have over ``MAX_PARAMETERS`` parameters."""
+    _meta_model(name, config)
+    return build_model(name, config)
+
+
+def _check_weights(checkpoint: dict[str, Any], path: Path) -> None:
+    """The checkpoint's model config builds (on the meta device) a model whose tensors have the
+    names and shapes of its state, and whose parameters its optimizer state fits."""
+    def fail(reason: str) -> CheckpointError:
+        return CheckpointError(f"{path}: {reason}")
+
+    name = checkpoint["model"]["name"]
+    try:
+        model = _meta_model(name, _saved_config(checkpoint))
+    except ValueError as error:
+        raise fail(f"model {name!r}: {error}") from None
+    if differences := weight_differences(model, checkpoint["model"]["state"]):
+        raise fail(f"the weights do not fit model {name!r} with its config: {differences}")
+    params = [tuple(p.shape) for p in model.parameters()]
+    groups, state = checkpoint["optimizer"]["param_groups"], checkpoint["optimizer"]["state"]
+    if len(groups) != 1 or not isinstance(groups[0], dict) or groups[0].get("params") != list(range(len(params))):
+        raise fail(f"the optimizer state does not hold one group of the model's {len(params)} parameters")
+    for index, entry in state.items():
+        if not isinstance(index, int) or not 0 <= index < len(params) or not isinstance(entry, dict):
+            raise fail(f"the optimizer state names parameter {index!r}; the model has {len(params)}")
+        for key, value in entry.items():
+            if isinstance(value, torch.Tensor) and value.dim() and tuple(value.shape) != params[index]:
+                raise fail(f"the optimizer's {key} of parameter {index} is {tuple(value.shape)}, the parameter "
+                           f"{params[index]}")
+
+
+def weight_differences(model: nn.Module, state: dict[str, torch.Tensor]) -> str:
+    """The tensors of ``state`` that ``model`` lacks, or has in another shape, and those it has
+    and ``state`` lacks, as text ("" when the state fits)."""
+    shapes = {k: tuple(v.shape) for k, v in model.state_dict().items()}
+    stored = {k: tuple(v.shape) for k, v in state.items()}
+    differences = [f"{k}: model {shapes.get(k, 'absent')}, checkpoint {stored.get(k, 'absent')}"
+                   for k in sorted(set(shapes) | set(stored)) if shapes.get(k) != stored.get(k)]
+    more = f" and {len(differences) - 3} more" if len(differences) > 3 else ""
+    return "; ".join(differences[:3]) + more
+
+
+def load_weights(model: nn.Module, state: dict[str, torch.Tensor], where: Path) -> None:
+    """Load ``state`` into ``model`` after checking that every tensor fits (``CheckpointError``
+    naming ``where`` otherwise, instead of torch's RuntimeError)."""
+    if differences := weight_differences(model, state):
+        raise CheckpointError(f"{where}: the weights do not fit the model: {differences}")
+    model.load_state_dict(state)
+
+
+def _saved_config(checkpoint: dict[str, Any]) -> dict[str, Any]:
+    # a config saved before models had an ``output`` setting is of the only form there was then,
+    # "absolute" (the same weights read as a residual would predict something else)
+    return {"output": "absolute", **checkpoint["model"]["config"]}
+
+
 def model_from_checkpoint(checkpoint: dict[str, Any]) -> nn.Module:
-    """The checkpoint's model, built from its name and config, with its weights loaded. A config
-    saved before models had an ``output`` setting is of the only form there was then, "absolute"
-    (the same weights read as a residual would predict something else)."""
-    config = {"output": "absolute", **checkpoint["model"]["config"]}
-    model = build_model(checkpoint["model"]["name"], config)
+    """The model of a checkpoint read by ``load_checkpoint`` (which checked that its weights fit),
+    built from its name and config, with its weights loaded."""
+    model = build_model(checkpoint["model"]["name"], _saved_config(checkpoint))
     model.load_state_dict(checkpoint["model"]["state"])
     return model
