@@ -6,6 +6,7 @@ traceback."""
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 import click
@@ -38,6 +39,17 @@ def describe(error: object) -> str:
         names = [str(error.filename)] + ([str(error.filename2)] if error.filename2 is not None else [])
         return f"{' -> '.join(names)}: {error.strerror}"
     return str(error)
+
+
+def json_object(option: str, text: str) -> dict[str, Any]:
+    """The JSON object given to ``option``; ``ValueError`` naming the option otherwise."""
+    try:
+        value = json.loads(text)
+    except ValueError as exc:
+        raise ValueError(f"{option}: not JSON ({exc})") from None
+    if not isinstance(value, dict):
+        raise ValueError(f"{option}: {text!r} is not a JSON object of settings, e.g. '{{\"hidden\": 64}}'")
+    return value
 
 
 def cache_max_bytes(console: Console, gb: float) -> int:

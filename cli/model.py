@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 from typing import Any
@@ -11,7 +10,7 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
-from cli.common import CACHE_MAX_GB, CACHE_DIR_HELP, CACHE_MAX_HELP, cache_max_bytes, error_boundary, print_error
+from cli.common import CACHE_MAX_GB, CACHE_DIR_HELP, CACHE_MAX_HELP, cache_max_bytes, error_boundary, json_object, print_error
 
 console = Console()
 if not console.is_terminal:  # logs and CI: wide enough that tables and progress lines stay readable
@@ -87,7 +86,7 @@ def train(
         if budget is not None:
             given = {**named_budget(budget).settings(), **given}
         if model_config is not None:
-            given["model_config"] = json.loads(model_config)
+            given["model_config"] = json_object("--model-config", model_config)
         config = run_config(out, given, resume)
         run_training(shards, out, config, resume=resume, device=device, cache_dir=cache_dir,
                      cache_max_bytes=cache_max_bytes(console, cache_max_gb), console=console)
@@ -183,7 +182,7 @@ def compare(
                      if v is not None}
         config = CompareConfig(models=parse_models(models), seeds=tuple(int(s) for s in seeds.split(",")),
                                **{**named_budget(budget).settings(), **overrides}, workers=workers, split=split,
-                               model_configs=json.loads(model_configs) if model_configs else {})
+                               model_configs=json_object("--model-configs", model_configs) if model_configs else {})
         report = run_compare(shards, out, config, device=device, cache_dir=cache_dir,
                              cache_max_bytes=cache_max_bytes(console, cache_max_gb), console=console)
     except TrainingInterrupted as stopped:  # the run in progress saved its last.pt: the same command resumes

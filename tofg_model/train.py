@@ -44,17 +44,23 @@ from torch.nn.parallel import DistributedDataParallel
 
 from tofg_data.atomic_files import atomic_output, write_text_atomic
 from tofg_data.shards.shard_set import DEFAULT_CACHE_MAX_BYTES, ShardSet
-from tofg_model.checkpoint import check_shards, data_identity, load_checkpoint, save_checkpoint
+from tofg_model.checkpoint import (bounded_model, check_shards, data_identity, load_checkpoint, load_weights,
+                                   save_checkpoint)
 from tofg_model.data import ShardBatches, make_loader
 from tofg_model.distributed import Dist, start, stop
 from tofg_model.evaluate import EvalResult, evaluate_checkpoint, metrics_table, require_samples, run_evaluation
 from tofg_model.metrics import METRICS
-from tofg_model.models import MODELS, build_model
+from tofg_model.models import MODELS
 from tofg_model.objective import TrainingObjective
 from tofg_model.schedule import SCHEDULES, learning_rate
 
 LAST, BEST, METRICS_FILE, PLOT = "last.pt", "best.pt", "metrics.jsonl", "loss.png"
 RESUMABLE = ("epochs",)  # what a resumed run may change: the rest fix its model, data order and steps
+
+
+# the Python types that each annotation of TrainConfig admits (ints are floats too)
+_FIELD_TYPES: dict[str, type | tuple[type, ...]] = {"str": str, "int": int, "float": (int, float),
+                                                    "dict[str, Any]": dict}
 
 
 @dataclass(frozen=True)
@@ -81,6 +87,10 @@ class TrainConfig:
     test_split: str = "test"
 
     def __post_init__(self) -> None:
+        for f in fields(self):  # a resumed run's settings come from a checkpoint: untrusted
+            value = getattr(self, f.name)
+            if not isinstance(value, _FIELD_TYPES[f.type]) or isinstance(value, bool):
+                raise ValueError(f"training setting {f.name} is {value!r}, not {f.type}")
         if self.model not in MODELS:
             raise ValueError(f"unknown model {self.model!r}; choose one of {', '.join(sorted(MODELS))}")
         if self.epochs < 1 or self.batch_size < 1 or self.buffer_size < 1 or self.workers < 0:
@@ -224,12 +234,12 @@ class _Run:
         self.out, self.config, self.dist = out, config, dist
         self.identity = data_identity(shard_set.location, shard_set.manifest)
         torch.manual_seed(config.seed)  # the same initial weights on every rank
-        self.model = build_model(config.model, config.model_config)
+        self.model = bounded_model(config.model, config.model_config)
         self.progress: dict[str, Any] = {"epoch": 0, "batches_done": 0, "world_size": dist.world_size,
                                          "train_loss_sum": 0.0, "train_samples": 0, "seconds": 0.0}
         self.best: dict[str, Any] = {"val_loss": math.inf, "epoch": 0}
         if checkpoint is not None:
-            self.model.load_state_dict(checkpoint["model"]["state"])
+            load_weights(self.model, checkpoint["model"]["state"], out / LAST)
             self.progress = {**checkpoint["progress"], "world_size": dist.world_size}
             if not dist.is_main:  # rank 0 carries the interrupted epoch's loss sums of all ranks
                 self.progress.update(train_loss_sum=0.0, train_samples=0)
