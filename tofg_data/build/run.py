@@ -22,7 +22,7 @@ from tofg_data.build.plan import ShardPlan, plan_shards, read_scenarios
 from tofg_data.build.shard_job import BUILD_STATE, STORAGE, ShardJob, ShardResult, run_shard_job
 from tofg_data.executors import make_executor
 from tofg_data.executors.progress import ProgressCallback, progress_queue
-from tofg_data.ingest.layout import read_marker
+from tofg_data.ingest.layout import read_marker, require_scenes
 from tofg_data.shards.format import ZSTD_DEFAULT_LEVEL, compressor, encode_sample
 from tofg_data.shards.manifest import Failure, Manifest, ShardEntry, config_hash, write_manifest
 from tofg_data.tofg.config import TofgConfig
@@ -78,6 +78,7 @@ def build_shards(scenes: Path, scenarios: Path, out: Path, config: BuildConfig =
     """Build (or finish building) the shard set ``out``; see the module docstring."""
     t0 = time.perf_counter()
     scenes, out = Path(scenes), Path(out)
+    require_scenes(scenes)
     table = read_scenarios(Path(scenarios), config.splits)
     cache_dir = out / BUILD_STATE / "static"
     executor = make_executor(config.executor, config.workers, config.address)

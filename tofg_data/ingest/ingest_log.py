@@ -156,8 +156,10 @@ def ingest_log(job: LogJob) -> LogOutcome:
         _report(job, STEPS, "published")
         return LogOutcome(log, str(job.db_path), OK, info.map_version, rows, time.perf_counter() - t0, _peak_rss_mb())
     except NuPlanFormatError as exc:
+        # the outcome is the log's: a fault of another file (the maps JSON, a map) names that file
+        reason = exc.reason if Path(exc.path) == job.db_path else f"{exc.path}: {exc.reason}"
         return LogOutcome(log, str(job.db_path), FAILED, seconds=time.perf_counter() - t0, peak_rss_mb=_peak_rss_mb(),
-                          reason=exc.reason, table=exc.table, column=exc.column,
+                          reason=reason, table=exc.table, column=exc.column,
                           row=None if exc.row is None else str(exc.row))
     except Exception as exc:  # noqa: BLE001 - any other failure of one log is reported, not fatal
         kind = "" if isinstance(exc, (OSError, sqlite3.Error)) else "unexpected "

@@ -38,6 +38,12 @@ def partition(root: Path, table: str, location: str, log: str) -> Path:
     return root / table / f"location={location}" / f"log={log}"
 
 
+def require_scenes(root: Path) -> None:
+    """Refuse (``FileNotFoundError`` naming it) a folder that ingest has not written: no ``_logs``."""
+    if not (Path(root) / MARKERS).is_dir():
+        raise FileNotFoundError(f"{root}: not a scenes folder (no {MARKERS}/ of ingested logs); run tofg-data ingest")
+
+
 def marker_path(root: Path, log: str) -> Path:
     return root / MARKERS / f"{log}.json"
 

@@ -55,6 +55,10 @@ class MineConfig:
             raise ValueError(f"--actors must be ego or all, got {self.actors!r}")
         if self.anchors_per_change < 1 or not self.anchor_spacing_s > 0:
             raise ValueError("--anchors-per-change must be >= 1 and --anchor-spacing-s > 0")
+        if not self.spacing_s > 0:
+            raise ValueError(f"--spacing-s must be > 0, got {self.spacing_s}")
+        if self.count is not None and self.count < 1:
+            raise ValueError(f"--count must be >= 1, got {self.count}")
 
 
 @dataclass
@@ -168,6 +172,7 @@ def mine(scenes: Path, config: MineConfig = MineConfig()) -> MineResult:
     parts: list[pl.DataFrame] = []
     dropped = 0
     agree_events = agree_hits = tag_runs = tag_hits = 0
+    tag_types: set[str] = set()
     for log, location in complete_logs(scenes):
         frames = _read(scenes, "frames", location, log, ["token", "timestamp_us"])
         if config.kind == LANE_CHANGE:
@@ -203,11 +208,16 @@ def mine(scenes: Path, config: MineConfig = MineConfig()) -> MineResult:
                 anchor_us = t[idx[_spaced(t[idx], int(config.spacing_s * 1e6), rng)]]
             else:
                 tags = _read(scenes, "tags", location, log, ["timestamp_us", "type"])
+                tag_types.update(tags["type"].unique().to_list())
                 anchor_us = np.unique(tags.filter(pl.col("type") == config.kind[len(TAG_PREFIX):])["timestamp_us"]
                                       .to_numpy())
             rows, keep = _anchor_rows(log, location, config.kind, frames, anchor_us, config)
         dropped += int((~keep).sum())
         parts.append(rows.filter(pl.Series(keep)))
+    wanted = config.kind[len(TAG_PREFIX):]
+    if config.kind.startswith(TAG_PREFIX) and wanted not in tag_types:  # a typo, not a tag that is rare
+        raise ValueError(f"{scenes}: no log has a tag of type {wanted!r} (types there: "
+                         f"{', '.join(sorted(tag_types)) or 'none'})")
     scenarios = _as_scenarios(pl.concat(parts, how="diagonal") if parts else pl.DataFrame())
     if config.kind == RANDOM and config.count is not None and scenarios.height > config.count:
         pick = np.sort(np.random.default_rng(config.seed).choice(scenarios.height, config.count, replace=False))

@@ -291,11 +291,32 @@ class Location:
         return str(self.root / relative) if self.root is not None else f"{self.url}/{relative}"
 
     def open_remote(self, relative: str) -> IO[bytes]:
-        """A sequential binary stream of a file inside a remote set."""
-        fs, path = fsspec.core.url_to_fs(self.name(relative))
-        protocols = {fs.protocol} if isinstance(fs.protocol, str) else set(fs.protocol)
-        # fsspec's random-access HTTP file needs Range support; a plain stream works with any server
-        return fs.open(path, "rb", **({"block_size": 0} if protocols & {"http", "https"} else {}))
+        """A sequential binary stream of a file inside a remote set; a failure to open it is an
+        ``OSError`` that says why (``remote_error``)."""
+        url = self.name(relative)
+        try:
+            fs, path = fsspec.core.url_to_fs(url)
+            protocols = {fs.protocol} if isinstance(fs.protocol, str) else set(fs.protocol)
+            # fsspec's random-access HTTP file needs Range support; a plain stream works with any server
+            return fs.open(path, "rb", **({"block_size": 0} if protocols & {"http", "https"} else {}))
+        except Exception as exc:  # each fsspec backend raises its own kinds
+            raise remote_error(url, exc) from None
+
+
+def remote_error(url: str, error: BaseException) -> OSError:
+    """A failure of fsspec at ``url`` as an ``OSError`` whose message says why: the HTTP status
+    and reason, or the innermost cause (fsspec's own FileNotFoundError holds only the URL). A 404
+    stays a ``FileNotFoundError``."""
+    chain = [error]
+    while (cause := chain[-1].__cause__ or chain[-1].__context__) is not None and len(chain) < 16:
+        chain.append(cause)
+    status = next((e for e in chain if isinstance(getattr(e, "status", None), int)), None)
+    if status is not None:
+        kind = FileNotFoundError if status.status == 404 else OSError
+        return kind(f"{url}: HTTP {status.status} ({getattr(status, 'message', '') or 'no reason given'})")
+    innermost = chain[-1]
+    return OSError(f"{url}: {type(innermost).__name__}: {innermost}" if str(innermost) != url
+                   else f"{url}: {type(innermost).__name__}")
 
 
 def read_bounded(stream: IO[bytes], limit: int, *, where: str) -> bytes:
@@ -309,6 +330,16 @@ def read_bounded(stream: IO[bytes], limit: int, *, where: str) -> bytes:
     return b"".join(parts)
 
 
+def read_remote(stream: IO[bytes], limit: int, *, where: str) -> bytes:
+    """``read_bounded`` of a remote stream, whose failures are ``remote_error``s."""
+    try:
+        return read_bounded(stream, limit, where=where)
+    except ShardFormatError:
+        raise
+    except Exception as exc:  # a connection that breaks midway raises the backend's own kinds
+        raise remote_error(where, exc) from None
+
+
 def read_manifest(root_or_url: str | Path) -> Manifest:
     """Read and validate the manifest of a shard set in a local folder or at a URL."""
     location = Location.parse(root_or_url)
@@ -318,5 +349,5 @@ def read_manifest(root_or_url: str | Path) -> Manifest:
             data = read_bounded(f, MAX_MANIFEST_BYTES, where=where)
     else:
         with location.open_remote(MANIFEST_NAME) as f:
-            data = read_bounded(f, MAX_MANIFEST_BYTES, where=where)
+            data = read_remote(f, MAX_MANIFEST_BYTES, where=where)
     return parse_manifest(data, where=where)

@@ -16,7 +16,7 @@ import numpy as np
 
 from tofg_data.atomic_files import atomic_output, write_text_atomic
 from tofg_data.shards.format import ShardFormatError
-from tofg_data.shards.manifest import Location, Manifest, ShardEntry, read_manifest
+from tofg_data.shards.manifest import Location, Manifest, ShardEntry, read_manifest, remote_error
 from tofg_data.shards.reader import ShardReader, Transform
 
 _CHUNK = 8 << 20
@@ -71,8 +71,11 @@ def download(location: Location, entry: ShardEntry, dest: Path, max_bytes: int) 
                     raise ShardFormatError(where, f"server sends more than the {entry.bytes} bytes the manifest lists")
                 digest.update(chunk)
                 out.write(chunk)
-    except BaseException:
+    except BaseException as exc:
         dest.unlink(missing_ok=True)
+        # a connection that breaks midway raises the fsspec backend's own kinds
+        if isinstance(exc, Exception) and not isinstance(exc, (ShardFormatError, OSError)):
+            raise remote_error(where, exc) from None
         raise
     return n, digest.hexdigest()
 
