@@ -243,15 +243,7 @@ def test_gpkg_not_a_database(broken):
         "gen_lane_connectors_scaled_width_polygons",
         "lane_groups_polygons",
         "lane_group_connectors",
-        "intersections",
         "stop_polygons",
-        "crosswalks",
-        "walkways",
-        "carpark_areas",
-        "generic_drivable_areas",
-        "road_segments",
-        "traffic_lights",
-        "boundaries",
     ],
 )
 def test_layer_missing(broken, layer):
@@ -259,12 +251,28 @@ def test_layer_missing(broken, layer):
     expect_error(broken, path=fx.vegas_gpkg(broken), reason="layer missing", table=layer)
 
 
+@pytest.mark.parametrize("layer", ["intersections", "crosswalks", "walkways", "carpark_areas",
+                                   "generic_drivable_areas", "road_segments", "traffic_lights", "boundaries"])
+def test_a_layer_no_stage_uses_may_be_missing(broken, layer):
+    """Issue 16 case 8: the devkit reads a map without these; so do we (the layer reads as empty;
+    each is a NuPlanMap field of the same name)."""
+    fx.drop_layer(broken, layer)
+    m = read_map(broken, "us-nv-las-vegas-strip")
+    assert len(getattr(m, layer).id) == 0 and len(m.lanes.id) > 0
+
+
+def test_a_column_no_stage_uses_may_be_missing(broken):
+    fx.drop_column(broken, "lanes_polygons", "right_boundary_fid")
+    fx.drop_column(broken, "boundaries", "boundary_type_fid")
+    m = read_map(broken, "us-nv-las-vegas-strip")
+    assert len(m.lanes.id) > 0 and (m.boundaries.type_id == -1).all()
+
+
 @pytest.mark.parametrize(
     "layer, column",
     [
         ("lanes_polygons", "lane_group_fid"),
         ("lanes_polygons", "speed_limit_mps"),
-        ("lanes_polygons", "right_boundary_fid"),
         ("baseline_paths", "lane_connector_fid"),
         ("lane_connectors", "traffic_light_stop_line_fids"),
         ("lane_group_connectors", "to_lane_group_fid"),

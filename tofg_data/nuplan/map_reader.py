@@ -77,6 +77,10 @@ _READ: dict[str, tuple[bool, tuple[str, ...]]] = {
     "traffic_lights": (True, ()),
     "boundaries": (True, ("boundary_type_fid",)),
 }
+# layers no stage uses (kept for plots and reports): read when present, empty when absent, so a map
+# the devkit reads is never refused for one of them
+_OPTIONAL_LAYERS = {"intersections", "crosswalks", "walkways", "carpark_areas", "generic_drivable_areas",
+                    "road_segments", "traffic_lights", "boundaries"}
 # geometry that must be present in every row (the lane graph is built from it)
 _GEOMETRY_REQUIRED = {LANES, BASELINES, CONNECTOR_POLYGONS}
 # text columns the devkit needs as a non-NULL string in every row
@@ -101,7 +105,8 @@ def read_map(maps_root: Path, map_name: str) -> NuPlanMap:
     try:
         reader = _GpkgReader(con, gpkg)
         epsg = reader.projected_epsg()
-        layers = {name: reader.layer(name, geom, cols, epsg) for name, (geom, cols) in _READ.items()}
+        layers = {name: reader.layer(name, geom, cols, epsg) if name in reader.tables or name not in _OPTIONAL_LAYERS
+                  else _empty_layer(cols) for name, (geom, cols) in _READ.items()}
     except sqlite3.DatabaseError as exc:
         raise NuPlanFormatError(gpkg, f"not a readable GeoPackage: {exc}") from None
     finally:
@@ -241,8 +246,8 @@ class _GpkgReader:
         present = self.columns_of(name)
         if "fid" not in present:
             raise self.error("column missing", table=name, column="fid")
-        for col in spec.required_columns:
-            if col not in present:
+        for col in spec.required_columns:  # required by the devkit, and read here: a column we do not use may be absent
+            if col in read and col not in present:
                 raise self.error("column missing", table=name, column=col)
         if name not in self.geometry_columns:
             raise self.error("layer has no gpkg_geometry_columns row", table=name)
@@ -257,7 +262,7 @@ class _GpkgReader:
         # allowed SQLite storage classes per checked column; one scan finds the first bad value
         allowed: dict[str, tuple[str, ...]] = {"fid": ("integer",)}
         for c in spec.columns:
-            if c.not_null:
+            if c.not_null and c.name in present:
                 allowed[c.name] = ("integer",)
         for col in read:
             if col in allowed or col not in present:
@@ -461,6 +466,14 @@ def _neighbours(lanes: _Layer) -> tuple[np.ndarray, np.ndarray]:
         joined = frame.join(slots.with_columns(pl.col("idx") + shift), on=["rb", "idx"], how="left")
         out.append(joined.sort("row")["nb"].fill_null(NO_ID).to_numpy().astype(np.int64))
     return out[0], out[1]
+
+
+def _empty_layer(read: tuple[str, ...]) -> _Layer:
+    """A layer with no rows: what a map without one of ``_OPTIONAL_LAYERS`` holds of it."""
+    types = {c.name: c.sql_type for layer in LAYERS_BY_NAME.values() for c in layer.columns}
+    empty = {INT: np.zeros(0, np.int64), REAL: np.zeros(0, np.float64)}
+    return _Layer(np.zeros(0, np.int64), np.zeros(0, dtype=object),
+                  {col: empty.get(types[col], np.zeros(0, dtype=object)) for col in read})
 
 
 def _feature(layer: _Layer, type_column: str | None = None) -> FeatureTable:
