@@ -454,11 +454,11 @@ def verify(
     code 1 if any. A set that verify passes can be trained on."""
     from tofg_data.shards.format import ShardFormatError
     from tofg_data.shards.verify import verify_shards
-    from tofg_data.tofg.factorised import materialise
+    from tofg_data.tofg.factorised import materialiser
 
     max_bytes = cache_max_bytes(console, cache_max_gb)
     try:
-        report = verify_shards(shards, transform=materialise, max_download_bytes=max_bytes)
+        report = verify_shards(shards, sample_check=materialiser, max_download_bytes=max_bytes)
     except (ShardFormatError, OSError, ValueError) as exc:
         _error(exc)
         raise typer.Exit(1) from None

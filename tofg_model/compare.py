@@ -33,7 +33,7 @@ import torch
 
 from tofg_data.atomic_files import atomic_output, write_text_atomic
 from tofg_data.shards.shard_set import DEFAULT_CACHE_MAX_BYTES, ShardSet
-from tofg_data.tofg.factorised import materialise
+from tofg_data.tofg.factorised import materialiser
 from tofg_data.tofg.sample import decode_provenance
 from tofg_model.budget import BUDGETS
 from tofg_model.checkpoint import load_checkpoint, model_from_checkpoint
@@ -139,9 +139,10 @@ def compare(shards: str | Path, out: Path, config: CompareConfig = CompareConfig
     cache = {"cache_dir": cache_dir, "cache_max_bytes": cache_max_bytes}
     with ShardSet.open(shards, **cache) as shard_set:
         split = config.split if config.split in shard_set.splits else "val"
+        transform = materialiser(shard_set.manifest.config)
         kinds = Counter(decode_provenance(s["provenance"]).get("kind", "")
-                        for s in shard_set.samples(split, transform=materialise))
-        first = list(islice(shard_set.samples(split, transform=materialise), config.batch_size * config.timing_batches))
+                        for s in shard_set.samples(split, transform=transform))
+        first = list(islice(shard_set.samples(split, transform=transform), config.batch_size * config.timing_batches))
         timing = [collate(first[i:i + config.batch_size])
                   for i in range(0, len(first), config.batch_size)]
     rows, timed = [], {}

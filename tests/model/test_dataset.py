@@ -182,8 +182,8 @@ def test_mid_epoch_resume_yields_exactly_the_remaining_batches(shards, workers):
 
 def test_skipped_batches_are_not_decoded(shards, monkeypatch):
     decoded = []
-    real = dataset_module.materialise
-    monkeypatch.setattr(dataset_module, "materialise", lambda s: decoded.append(1) or real(s))
+    real = dataset_module.materialiser
+    monkeypatch.setattr(dataset_module, "materialiser", lambda config: lambda s: decoded.append(1) or real(config)(s))
     dataset = ShardBatches(shards, "train", batch_size=4, shuffle=True)
     remaining = epoch_batches(dataset, 0, skip=5)
     assert len(decoded) == sum(len(b) for b in remaining) == 32 - 5 * 4

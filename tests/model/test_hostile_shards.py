@@ -5,6 +5,7 @@ with tracemalloc (numpy registers every array it allocates with it)."""
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import tracemalloc
@@ -21,10 +22,12 @@ from cli.data import app as data_app
 from cli.model import app as model_app
 from tests.model.test_dataset import FAST, world_sample
 from tests.shards import reseal
+from tests.tofg.builders import ours
+from tests.tofg.worlds import straight_lane_world
 from tofg_data.build.inspection import inspect_shards
 from tofg_data.shards import Manifest, ShardEntry, ShardFormatError, ShardSet, ShardWriter, verify_shards, write_manifest
 from tofg_data.shards.format import HEADER_SIZE, INDEX_DTYPE
-from tofg_data.tofg.factorised import MAX_SAMPLE_MB_ENV, factorise, materialise
+from tofg_data.tofg.factorised import MAX_SAMPLE_MB_ENV, factorise, materialise, materialiser
 from tofg_model.data import ShardBatches, make_loader
 
 HONEST = factorise(world_sample(3.0))
@@ -109,13 +112,28 @@ def test_stored_shapes_and_values_are_checked_before_materialising(tmp_path, nam
     before an output is allocated; verify refuses what train and inspect would."""
     root = tmp_path / "set"
     write_set(root, [HONEST, with_tensor(name, value)])
-    report = verify_shards(root, transform=materialise)
+    report = verify_shards(root, sample_check=materialiser)
     assert [(p.shard, p.sample) for p in report.problems] == [("train/shard-00000.tofg", 1)]
     assert reason in report.problems[0].reason
     for run in (lambda: train_batches(root), lambda: inspect_shards(root)):
         peak, outcome = peak_bytes(run)
         assert isinstance(outcome, ShardFormatError) and outcome.sample == 1, outcome
         assert peak < 2 * max(value.nbytes, HONEST_BYTES) + FIXED_BYTES
+
+
+def test_every_sample_has_the_frames_and_steps_of_the_sets_config(tmp_path):
+    """A sample consistent in itself but of another history length would break batching: refused
+    against the manifest's TOFG config, by verify as by train."""
+    scene_map, log, anchor = straight_lane_world(length_m=60.0, ego=lambda t: (2.0 + 3.0 * t, 0.0, 0.0),
+                                                 ego_velocity=(3.0, 0.0))
+    other = factorise(ours(scene_map, log, anchor, dataclasses.replace(FAST, history_frames=4)))
+    root = tmp_path / "set"
+    write_set(root, [HONEST, other])
+    report = verify_shards(root, sample_check=materialiser)
+    assert [str(p) for p in report.problems] == [
+        f"train/shard-00000.tofg: sample 1: 4 history frames; the shard set's TOFG config has {FAST.history_frames}"]
+    peak, outcome = peak_bytes(lambda: train_batches(root))
+    assert isinstance(outcome, ShardFormatError) and outcome.sample == 1
 
 
 def test_a_consistent_sample_over_the_limit_is_refused_by_size(tmp_path, monkeypatch):
@@ -207,7 +225,7 @@ def test_every_mutation_works_or_fails_with_one_named_error_in_bounded_memory(tm
     root = tmp_path_factory.mktemp("mutated")
     if not mutate(root, *mutation):
         return
-    verified = verify_shards(root, transform=materialise)
+    verified = verify_shards(root, sample_check=materialiser)
     for command, run in (("train", lambda: train_batches(root)), ("inspect", lambda: inspect_shards(root))):
         peak, outcome = peak_bytes(run)
         assert peak < BOUND_BYTES, (mutation, command, peak)

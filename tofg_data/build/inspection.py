@@ -12,7 +12,7 @@ import numpy as np
 
 from tofg_data.shards.manifest import Manifest
 from tofg_data.shards.shard_set import DEFAULT_CACHE_MAX_BYTES, ShardSet
-from tofg_data.tofg.factorised import materialise
+from tofg_data.tofg.factorised import materialiser
 from tofg_data.tofg.sample import EdgeType, decode_provenance
 
 
@@ -41,10 +41,11 @@ def inspect_shards(location: str | Path, max_samples: int = 2000, cache_dir: Pat
                    cache_max_bytes: int = DEFAULT_CACHE_MAX_BYTES) -> InspectReport:
     """Statistics of the set at ``location`` (folder or URL); at most ``max_samples`` per split are
     decoded (spread over its shards) for the per-sample figures, each checked as training would
-    (``materialise``). ``cache_dir``, ``cache_max_bytes``: as in ``ShardSet.open``."""
+    (``materialiser``). ``cache_dir``, ``cache_max_bytes``: as in ``ShardSet.open``."""
     shard_set = ShardSet.open(location, cache_dir=cache_dir, cache_max_bytes=cache_max_bytes)
     manifest = shard_set.manifest
     stats = []
+    transform = materialiser(manifest.config)
     for split in shard_set.splits:
         shards = shard_set.shards(split)
         total = sum(s.samples for s in shards)
@@ -52,7 +53,7 @@ def inspect_shards(location: str | Path, max_samples: int = 2000, cache_dir: Pat
         kinds: Counter[str] = Counter()
         nodes, edges, types = [], [], Counter()
         for index in range(0, total, step):
-            sample = shard_set.get(split, index, transform=materialise)
+            sample = shard_set.get(split, index, transform=transform)
             frames = sample["agent_valid"].shape[1]
             kinds[decode_provenance(sample["provenance"]).get("kind", "")] += 1
             nodes.append(len(sample["node_features"]) // frames)

@@ -4,8 +4,10 @@ structure, every sample decodes) and report each problem, naming the shard and s
 from __future__ import annotations
 
 import tempfile
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from tofg_data.shards.format import ShardFormatError
 from tofg_data.shards.manifest import MANIFEST_NAME, Location, ShardEntry, read_manifest
@@ -73,14 +75,14 @@ def _check_file(path: Path, entry: ShardEntry, sha256: str, transform: Transform
     return decoded, problems
 
 
-def verify_shards(location: str | Path, *, transform: Transform | None = None,
+def verify_shards(location: str | Path, *, sample_check: Callable[[Mapping[str, Any]], Transform] | None = None,
                   max_download_bytes: int = DEFAULT_CACHE_MAX_BYTES) -> VerifyReport:
     """Check the shard set at a local folder or URL: the manifest parses and validates; each
     shard exists (remote ones are downloaded to a temporary folder, one at a time, each of at
     most ``max_download_bytes``), has the manifest's size, sha256 and sample count, has a valid
-    header and index, and every sample decodes and passes ``transform`` (what the reader of the
-    set will run on it, e.g. ``materialise``). A damaged shard is still decoded, so its bad
-    samples are named."""
+    header and index, and every sample decodes and passes ``sample_check(manifest config)``
+    (what the reader of the set will run on it, e.g. ``tofg_data.tofg.factorised.materialiser``).
+    A damaged shard is still decoded, so its bad samples are named."""
     loc = Location.parse(location)
     try:
         manifest = read_manifest(loc.text if loc.url is not None else loc.root)
@@ -89,6 +91,7 @@ def verify_shards(location: str | Path, *, transform: Transform | None = None,
         return VerifyReport(loc.text, 0, 0, (Problem(MANIFEST_NAME, None, reason),))
     problems: list[Problem] = []
     samples = 0
+    transform = None if sample_check is None else sample_check(manifest.config)
     with tempfile.TemporaryDirectory(prefix="tofg-verify-") as tmp:
         for entry in manifest.shards:
             try:

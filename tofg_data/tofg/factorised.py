@@ -15,9 +15,12 @@ Stored instead of ``node_features``, ``edge_index`` and ``edge_type``:
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
+from collections.abc import Callable, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -102,8 +105,12 @@ def _finite(stored: dict[str, np.ndarray], names: tuple[str, ...]) -> None:
         raise SampleFormatError(f"tensor {bad!r} holds NaN or infinity")
 
 
-def _check_common(stored: dict[str, np.ndarray], sizes: dict[str, int]) -> None:
+def _check_common(stored: dict[str, np.ndarray], sizes: dict[str, int], frames: int | None,
+                  future_steps: int | None) -> None:
     """The checks shared by both forms, on the tensors that pass through materialise unchanged."""
+    for name, size, expected in (("history frames", sizes["T"], frames), ("future steps", sizes["F"], future_steps)):
+        if expected is not None and size != expected:
+            raise SampleFormatError(f"{size} {name}; the shard set's TOFG config has {expected}")
     if sizes["A"] < 1:
         raise SampleFormatError("no agent rows: the ego's comes first in every sample")
     _in_range(stored, "lane_edge_index", 0, sizes["L"])
@@ -123,11 +130,13 @@ def _check_size(nbytes: int, limit: int) -> None:
                                 f"(${MAX_SAMPLE_MB_ENV})")
 
 
-def check_materialised(sample: dict[str, np.ndarray], max_bytes: int | None = None) -> None:
+def check_materialised(sample: dict[str, np.ndarray], max_bytes: int | None = None, *, frames: int | None = None,
+                       future_steps: int | None = None) -> None:
     """Refuse (``SampleFormatError``) a materialised sample that training could not use as it is:
     every tensor of ``sample.TENSORS`` with its dtype and a shape that agrees with the others
-    (T frames of N nodes, the target's 12 steps), every index in range, every float finite, the
-    provenance an object, and at most ``max_bytes`` (default ``max_sample_bytes()``) in all."""
+    (T frames of N nodes, F future steps; ``frames`` and ``future_steps`` if given), every index
+    in range, every float finite, the provenance an object, and at most ``max_bytes`` (default
+    ``max_sample_bytes()``) in all."""
     sizes = _shapes(sample, {name: (dtype, _MATERIAL_LAYOUT[name]) for name, (dtype, _) in TENSORS.items()})
     _check_size(sum(sample[name].nbytes for name in TENSORS), max_sample_bytes() if max_bytes is None else max_bytes)
     if sizes["T"] < 1 or sizes["M"] % sizes["T"]:
@@ -136,10 +145,11 @@ def check_materialised(sample: dict[str, np.ndarray], max_bytes: int | None = No
     _in_range(sample, "edge_type", 0, len(EdgeType))
     _in_range(sample, "ego_nodes", 0, sizes["M"])
     _finite(sample, ("node_features",))
-    _check_common(sample, sizes)
+    _check_common(sample, sizes, frames, future_steps)
 
 
-def _check_factorised(stored: dict[str, np.ndarray], max_bytes: int) -> None:
+def _check_factorised(stored: dict[str, np.ndarray], max_bytes: int, frames: int | None,
+                      future_steps: int | None) -> None:
     """Refuse a factorised form that ``materialise`` could not expand exactly within ``max_bytes``:
     checked from its shapes alone before anything is allocated, then its values."""
     sizes = _shapes(stored, {**_FACTORISED_LAYOUT, **{name: (dtype, _MATERIAL_LAYOUT[name])
@@ -163,7 +173,7 @@ def _check_factorised(stored: dict[str, np.ndarray], max_bytes: int) -> None:
     _in_range(stored, "dynamic_edge_type", EdgeType.INTERACT, EdgeType.TEMPORAL + 1)
     _in_range(stored, "ego_nodes", 0, t * n)
     _finite(stored, ("static_nodes", "frame_time_s", "occupied_values"))
-    _check_common(stored, sizes)
+    _check_common(stored, sizes, frames, future_steps)
 
 
 def is_factorised(stored: dict[str, np.ndarray]) -> bool:
@@ -202,16 +212,18 @@ def factorise(sample: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     return stored
 
 
-def materialise(stored: dict[str, np.ndarray], max_bytes: int | None = None) -> dict[str, np.ndarray]:
+def materialise(stored: dict[str, np.ndarray], max_bytes: int | None = None, *, frames: int | None = None,
+                future_steps: int | None = None) -> dict[str, np.ndarray]:
     """The tensors of ``sample.TENSORS`` from a factorised form (a materialised one passes through,
     checked by ``check_materialised``). Stored tensors are untrusted: every shape, index and value
-    is checked, and the output's size bounded by ``max_bytes`` (default ``max_sample_bytes()``),
-    before anything is allocated; a sample that fails raises ``SampleFormatError``."""
+    is checked (``frames`` and ``future_steps``, if given, too), and the output's size bounded by
+    ``max_bytes`` (default ``max_sample_bytes()``), before anything is allocated; a sample that
+    fails raises ``SampleFormatError``."""
     limit = max_sample_bytes() if max_bytes is None else max_bytes
     if not is_factorised(stored):
-        check_materialised(stored, limit)
+        check_materialised(stored, limit, frames=frames, future_steps=future_steps)
         return stored
-    _check_factorised(stored, limit)
+    _check_factorised(stored, limit, frames, future_steps)
     static, lights = stored["static_nodes"], stored["lights"]
     t, n = lights.shape
     x = np.zeros((t, n, len(NODE_FEATURES)), dtype=np.float32)
@@ -236,3 +248,14 @@ def materialise(stored: dict[str, np.ndarray], max_bytes: int | None = None) -> 
     out = {"node_features": x, "edge_index": np.concatenate(index_parts, axis=1).astype(np.int32),
            "edge_type": np.concatenate(type_parts)}
     return {name: out[name] if name in out else stored[name] for name in TENSORS}
+
+
+def materialiser(config: Mapping[str, Any]) -> Callable[[dict[str, np.ndarray]], dict[str, np.ndarray]]:
+    """``materialise`` for the samples of a shard set whose manifest config is ``config``: with the
+    frames and future steps of its ``tofg`` section (when it has one), so that any two samples
+    that pass batch together. Picklable, for DataLoader workers."""
+    tofg = config.get("tofg")
+    tofg = tofg if isinstance(tofg, dict) else {}
+    fixed = {key: tofg[field] for key, field in (("frames", "history_frames"), ("future_steps", "future_steps"))
+             if type(tofg.get(field)) is int}
+    return functools.partial(materialise, **fixed)

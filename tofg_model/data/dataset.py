@@ -42,7 +42,7 @@ from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 from tofg_data.shards.format import ShardFormatError
 from tofg_data.shards.manifest import ShardEntry
 from tofg_data.shards.shard_set import ShardSet, shuffled_order
-from tofg_data.tofg.factorised import materialise
+from tofg_data.tofg.factorised import materialiser
 from tofg_model.data.batch import TofgBatch, collate
 
 SampleRef = tuple[ShardEntry, int]  # a shard and a sample index in it
@@ -176,9 +176,10 @@ class ShardBatches(IterableDataset):
         mine = [j for w, j in order[self.skip:self.steps()] if w == worker]
         refs = self.references(worker)
         size = self.batch_size
+        transform = materialiser(self.shard_set.manifest.config)
         try:
             for j in mine:
-                yield collate([self.shard_set.reader(entry).read(index, materialise)
+                yield collate([self.shard_set.reader(entry).read(index, transform)
                                for entry, index in refs[j * size:(j + 1) * size]])
         except ShardFormatError as exc:
             if info is None:
