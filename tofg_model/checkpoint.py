@@ -25,6 +25,7 @@ nothing) before anything is loaded. Every failure is a ``CheckpointError`` namin
 from __future__ import annotations
 
 import warnings
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -73,6 +74,7 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no checkpoint there")
+    _check_archive(path)
     try:
         with warnings.catch_warnings():  # torch warns about pickle protocols of files it then refuses
             warnings.simplefilter("ignore")
@@ -92,6 +94,23 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
             raise CheckpointError(f"{path}: model.state[{name!r}] is not a named tensor")
     _check_weights(checkpoint, path)
     return checkpoint
+
+
+def _check_archive(path: Path) -> None:
+    """A checkpoint is the zip archive ``torch.save`` writes: every entry stored, not compressed.
+    So what ``torch.load`` allocates for its records is bounded by the file's own size, where a
+    deflated entry could claim any size."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            entries = archive.infolist()
+    except (zipfile.BadZipFile, OSError, ValueError) as error:
+        raise CheckpointError(f"{path}: not a loadable checkpoint: not the zip archive torch.save writes "
+                              f"({error})") from None
+    size = path.stat().st_size
+    bad = next((e for e in entries if e.compress_type != zipfile.ZIP_STORED or e.file_size > size), None)
+    if bad is not None:
+        raise CheckpointError(f"{path}: not a loadable checkpoint: entry {bad.filename!r} is compressed or claims "
+                              f"{bad.file_size} bytes of a {size}-byte file (torch.save stores entries as they are)")
 
 
 def _check_layout(value: dict[str, Any], layout: dict[str, Any], path: str, prefix: str) -> None:

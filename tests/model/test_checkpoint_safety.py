@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import pickle
 import tracemalloc
+import zipfile
 
 import pytest
 import torch
@@ -47,13 +48,22 @@ def test_an_honest_checkpoint_loads(tmp_path):
     assert model.config.hidden == TINY["hidden"]
 
 
-@pytest.mark.parametrize("content", [b"hello\n", b"", b"PK\x03\x04" + bytes(40), pickle.dumps(print),
-                                     pickle.dumps({"format": "x", "code": object()})])
+@pytest.mark.parametrize("content", [b"hello\n", b"", b"PK\x03\x04" + bytes(40), pickle.dumps({"a": 1})])
 def test_a_file_that_is_not_a_checkpoint(tmp_path, content):
     path = tmp_path / "bad.pt"
     path.write_bytes(content)
-    refused(path, r"not a loadable checkpoint: torch\.load refuses it \(\w+; a tofg-model-checkpoint/1 "
+    refused(path, r"not a loadable checkpoint: not the zip archive torch\.save writes")
+
+
+def test_an_archive_of_code_or_of_a_compressed_bomb_is_refused(tmp_path):
+    path = tmp_path / "code.pt"
+    torch.save({"format": "tofg-model-checkpoint/1", "hook": print}, path)  # a function: would need unpickling
+    refused(path, r"not a loadable checkpoint: torch\.load refuses it \(UnpicklingError; a tofg-model-checkpoint/1 "
                   r"checkpoint holds tensors and plain values only")
+    bomb = tmp_path / "bomb.pt"
+    with zipfile.ZipFile(bomb, "w", zipfile.ZIP_DEFLATED) as archive:  # 64 MB of zeros in about 60 KB
+        archive.writestr("c/data/0", bytes(64 << 20))
+    refused(bomb, r"entry 'c/data/0' is compressed or claims 67108864 bytes of a \d+-byte file")
 
 
 def test_saved_values_of_the_wrong_kind(tmp_path):
@@ -106,7 +116,7 @@ def test_cli_reports_checkpoints_and_model_settings_in_one_line(tmp_path):
     (tmp_path / "six.pt").write_text("hello\n")
     runner = CliRunner()
     result = runner.invoke(app, ["evaluate", "--shards", str(tmp_path), "--checkpoint", str(tmp_path / "six.pt")])
-    assert result.exit_code == 2 and "six.pt: not a loadable checkpoint: torch.load refuses it" in result.output
+    assert result.exit_code == 2 and "six.pt: not a loadable checkpoint: not the zip archive" in result.output
     assert "weights_only" not in result.output and "Traceback" not in result.output
     for config, message in (("[1,2]", "is not a JSON object of settings"), ("{oops", "--model-config: not JSON")):
         result = runner.invoke(app, ["train", "--shards", str(tmp_path), "--out", str(tmp_path / "run"),
