@@ -78,21 +78,25 @@ def with_tensor(name: str, value: np.ndarray) -> dict[str, np.ndarray]:
     return {**HONEST, name: value}
 
 
-def test_a_lying_manifest_sizes_nothing(tmp_path):
-    """Case 1: 2^40 samples and 2^50 bytes claimed for one shard: train refuses it in a line,
-    naming the shard, before sizing anything from the claim."""
+@pytest.mark.parametrize("samples, reason", [
+    (1 << 40, "shards[0].samples is 1099511627776; a shard holds at most 16777216"),  # the issue's case
+    (1 << 24, "train/shard-00000.tofg: file is 2248 bytes, the manifest says 1125899906842624"),  # within limits
+])
+def test_a_lying_manifest_sizes_nothing(tmp_path, samples, reason):
+    """Case 1: a shard's sample count and size overclaimed (2^50 bytes): train refuses it in a
+    line, naming the manifest or the shard, before sizing anything from the claim."""
     write_set(tmp_path, [HONEST, HONEST])
     text = json.loads((tmp_path / "manifest.json").read_text())
-    text["shards"][0].update(samples=1 << 40, bytes=1 << 50)
+    text["shards"][0].update(samples=samples, bytes=1 << 50)
     (tmp_path / "manifest.json").write_text(json.dumps(text))
     assert not verify_shards(tmp_path).ok
     peak, outcome = peak_bytes(lambda: train_batches(tmp_path))
-    assert isinstance(outcome, ShardFormatError) and "train/shard-00000.tofg" in str(outcome)
-    assert "the manifest says 1125899906842624" in str(outcome) and peak < FIXED_BYTES
+    assert isinstance(outcome, ShardFormatError) and reason in str(outcome) and peak < FIXED_BYTES
     result = CliRunner().invoke(model_app, ["train", "--shards", str(tmp_path), "--out", str(tmp_path / "run"),
                                             "--budget", "smoke", "--workers", "0", "--device", "cpu"])
     assert isinstance(result.exception, SystemExit) and result.exit_code != 0  # not an uncaught error
-    assert "error:" in result.output and "shard-00000.tofg" in result.output and "Traceback" not in result.output
+    assert "error:" in result.output and "Traceback" not in result.output
+    assert reason.split(":")[0] in " ".join(result.output.split())
 
 
 @pytest.mark.parametrize("name, value, reason", [
@@ -234,3 +238,8 @@ def test_every_mutation_works_or_fails_with_one_named_error_in_bounded_memory(tm
             assert not verified.ok, (mutation, command)  # what verify passes can be trained on
         elif command == "train":  # what train reads whole, verify checks whole (inspect reads a part)
             assert verified.ok, mutation
+    for args in (["verify", str(root)], ["inspect", str(root)]):  # the commands themselves: no traceback
+        peak, result = peak_bytes(lambda: CliRunner().invoke(data_app, args))
+        assert peak < BOUND_BYTES and result.exit_code in (0, 1), (mutation, args, result.output)
+        assert result.exception is None or isinstance(result.exception, SystemExit), (mutation, args, result.output)
+        assert args[0] != "verify" or (result.exit_code == 0) == verified.ok

@@ -149,6 +149,8 @@ BAD = [
     (with_shards(shard(samples=True)), "shards[0].samples is True, not an integer"),
     (with_shards(shard(bytes=1.5)), "shards[0].bytes is 1.5, not an integer >= 32"),
     (with_shards(shard(samples=10, bytes=100)), "shards[0]: 100 bytes cannot hold 10 samples"),
+    (with_shards(shard(samples=1 << 40, bytes=1 << 50)), "shards[0].samples is 1099511627776; a shard holds at most "
+                                                        "16777216"),
     (with_shards(shard(sha256="z" * 64)), "shards[0].sha256 is"),
     (with_shards(shard(split="a b")), "shards[0].split is 'a b', not a valid split name"),
     (with_shards(shard(extra=1)), "shards[0]: unknown extra"),

@@ -15,7 +15,7 @@ from typing import IO, Any
 import fsspec
 
 from tofg_data.atomic_files import write_text_atomic
-from tofg_data.shards.format import FORMAT_VERSION, HEADER_SIZE, INDEX_ENTRY_SIZE, ShardFormatError
+from tofg_data.shards.format import FORMAT_VERSION, HEADER_SIZE, INDEX_ENTRY_SIZE, MAX_SAMPLES, ShardFormatError
 
 MANIFEST_NAME = "manifest.json"
 FORMAT_NAME = "tofg-shards"
@@ -237,6 +237,8 @@ def parse_manifest(data: bytes, *, where: str) -> Manifest:
             raise fail(f"{what}.file {s['file']!r} is listed twice")
         seen.add(s["file"].casefold())
         samples = _int(s["samples"], 0, f"{what}.samples", fail)
+        if samples > MAX_SAMPLES:  # the shard header's own limit
+            raise fail(f"{what}.samples is {samples}; a shard holds at most {MAX_SAMPLES}")
         size = _int(s["bytes"], HEADER_SIZE, f"{what}.bytes", fail)
         if size < HEADER_SIZE + samples * (INDEX_ENTRY_SIZE + 1):
             raise fail(f"{what}: {size} bytes cannot hold {samples} samples")
