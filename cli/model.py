@@ -10,7 +10,8 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
-from cli.common import CACHE_MAX_GB, CACHE_DIR_HELP, CACHE_MAX_HELP, cache_max_bytes, error_boundary, json_object, print_error
+from cli.common import (CACHE_DIR_HELP, CACHE_MAX_GB, CACHE_MAX_HELP, cache_max_bytes, error_boundary, json_object,
+                        print_error)
 
 console = Console()
 if not console.is_terminal:  # logs and CI: wide enough that tables and progress lines stay readable

@@ -16,10 +16,11 @@ Layout (``FORMAT``)::
 No RNG state is stored: every training step seeds torch from (seed, epoch, step, rank), so a
 resumed run draws what the uninterrupted one would have.
 
-A checkpoint from someone else is untrusted input: ``load_checkpoint`` checks every field of
-the layout above (types and ranges) and ``model_from_checkpoint`` every tensor's name and shape
-against the model its config builds (built first on torch's "meta" device, which allocates
-nothing) before anything is loaded. Every failure is a ``CheckpointError`` naming the file.
+A checkpoint from someone else is untrusted input. ``load_checkpoint`` checks that the file is
+torch.save's archive of stored (uncompressed) entries, every field of the layout above that is
+read (types and ranges), and every weight's name and shape and the optimizer's state against
+the model its config builds, built first on torch's "meta" device, which allocates nothing (at
+most ``MAX_PARAMETERS``). Every failure is a ``CheckpointError`` naming the file.
 """
 
 from __future__ import annotations
@@ -127,7 +128,8 @@ def _check_layout(value: dict[str, Any], layout: dict[str, Any], path: str, pref
             if not isinstance(field, (int, float)) or isinstance(field, bool):
                 raise CheckpointError(f"{path}: {where!r} is {field!r}, not a number")
         elif not isinstance(field, kind) or isinstance(field, bool) or (kind is int and field < 0):
-            raise CheckpointError(f"{path}: {where!r} is {field!r}, not {'an int >= 0' if kind is int else kind.__name__}")
+            expected = "an int >= 0" if kind is int else kind.__name__
+            raise CheckpointError(f"{path}: {where!r} is {field!r}, not {expected}")
 
 
 def data_identity(location: str, manifest: Manifest) -> dict[str, Any]:

@@ -74,8 +74,9 @@ class CompareConfig:
         if unknown or not self.models:
             raise ValueError(f"unknown model(s) {', '.join(unknown)}; choose from {', '.join(sorted(MODELS))} "
                              f"(references: {', '.join(REFERENCES)})")
-        if not isinstance(self.model_configs, dict) or not all(isinstance(c, dict) for c in self.model_configs.values()):
-            raise ValueError(f"model_configs must map model names to JSON objects of settings, got {self.model_configs!r}")
+        configs = self.model_configs
+        if not isinstance(configs, dict) or not all(isinstance(c, dict) for c in configs.values()):
+            raise ValueError(f"model_configs must map model names to JSON objects of settings, got {configs!r}")
         if not self.seeds or len(set(self.seeds)) != len(self.seeds):
             raise ValueError(f"seeds must be distinct and at least one, got {self.seeds!r}")
 

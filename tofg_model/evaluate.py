@@ -92,8 +92,9 @@ def evaluate_checkpoint(checkpoint_path: Path, shards: str | Path, split: str = 
             require_samples(shard_set, split)
             train_config = checkpoint["train_config"]
             model = model_from_checkpoint(checkpoint).to(dist.device)
-            data = ShardBatches(shard_set, split, batch_size=train_config["batch_size"] if batch_size is None else batch_size,
-                                shuffle=False, rank=dist.rank, world_size=dist.world_size, num_workers=workers)
+            batch_size = train_config["batch_size"] if batch_size is None else batch_size
+            data = ShardBatches(shard_set, split, batch_size=batch_size, shuffle=False, rank=dist.rank,
+                                world_size=dist.world_size, num_workers=workers)
             result = run_evaluation(model, make_loader(data, pin_memory=dist.device.type == "cuda"), dist, split,
                                     train_config["heading_weight"])
         if dist.is_main:

@@ -25,7 +25,8 @@ from tests.shards import reseal
 from tests.tofg.builders import ours
 from tests.tofg.worlds import straight_lane_world
 from tofg_data.build.inspection import inspect_shards
-from tofg_data.shards import Manifest, ShardEntry, ShardFormatError, ShardSet, ShardWriter, verify_shards, write_manifest
+from tofg_data.shards import (Manifest, ShardEntry, ShardFormatError, ShardSet, ShardWriter, verify_shards,
+                              write_manifest)
 from tofg_data.shards.format import HEADER_SIZE, INDEX_DTYPE
 from tofg_data.tofg.factorised import MAX_SAMPLE_MB_ENV, factorise, materialise, materialiser
 from tofg_model.data import ShardBatches, make_loader

@@ -78,7 +78,8 @@ def swap_type(path: Path, rng: np.random.Generator) -> None:
         rows = [r[0] for r in con.execute(f'SELECT rowid FROM "{table}"')]
         if rows:
             try:
-                con.execute(f'UPDATE "{table}" SET "{column}" = ? WHERE rowid = ?', (value, rows[rng.integers(len(rows))]))
+                row = rows[rng.integers(len(rows))]
+                con.execute(f'UPDATE "{table}" SET "{column}" = ? WHERE rowid = ?', (value, row))
                 con.commit()
             except sqlite3.Error:  # a constraint refuses it: the file stays valid
                 pass

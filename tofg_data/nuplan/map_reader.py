@@ -105,8 +105,8 @@ def read_map(maps_root: Path, map_name: str) -> NuPlanMap:
     try:
         reader = _GpkgReader(con, gpkg)
         epsg = reader.projected_epsg()
-        layers = {name: reader.layer(name, geom, cols, epsg) if name in reader.tables or name not in _OPTIONAL_LAYERS
-                  else _empty_layer(cols) for name, (geom, cols) in _READ.items()}
+        layers = {name: _empty_layer(cols) if name in _OPTIONAL_LAYERS and name not in reader.tables
+                  else reader.layer(name, geom, cols, epsg) for name, (geom, cols) in _READ.items()}
     except sqlite3.DatabaseError as exc:
         raise NuPlanFormatError(gpkg, f"not a readable GeoPackage: {exc}") from None
     finally:
@@ -246,7 +246,8 @@ class _GpkgReader:
         present = self.columns_of(name)
         if "fid" not in present:
             raise self.error("column missing", table=name, column="fid")
-        for col in spec.required_columns:  # required by the devkit, and read here: a column we do not use may be absent
+        # required by the devkit and read here; one the devkit needs but no stage uses may be absent
+        for col in spec.required_columns:
             if col in read and col not in present:
                 raise self.error("column missing", table=name, column=col)
         if name not in self.geometry_columns:

@@ -108,6 +108,8 @@ def _finite(stored: dict[str, np.ndarray], names: tuple[str, ...]) -> None:
 def _check_common(stored: dict[str, np.ndarray], sizes: dict[str, int], frames: int | None,
                   future_steps: int | None) -> None:
     """The checks shared by both forms, on the tensors that pass through materialise unchanged."""
+    if sizes["T"] < 1:
+        raise SampleFormatError("no history frames")
     for name, size, expected in (("history frames", sizes["T"], frames), ("future steps", sizes["F"], future_steps)):
         if expected is not None and size != expected:
             raise SampleFormatError(f"{size} {name}; the shard set's TOFG config has {expected}")
@@ -139,7 +141,7 @@ def check_materialised(sample: dict[str, np.ndarray], max_bytes: int | None = No
     ``max_sample_bytes()``) in all."""
     sizes = _shapes(sample, {name: (dtype, _MATERIAL_LAYOUT[name]) for name, (dtype, _) in TENSORS.items()})
     _check_size(sum(sample[name].nbytes for name in TENSORS), max_sample_bytes() if max_bytes is None else max_bytes)
-    if sizes["T"] < 1 or sizes["M"] % sizes["T"]:
+    if sizes["T"] and sizes["M"] % sizes["T"]:
         raise SampleFormatError(f"{sizes['M']} nodes are not a whole number of nodes for each of {sizes['T']} frames")
     _in_range(sample, "edge_index", 0, sizes["M"])
     _in_range(sample, "edge_type", 0, len(EdgeType))
@@ -152,11 +154,10 @@ def _check_factorised(stored: dict[str, np.ndarray], max_bytes: int, frames: int
                       future_steps: int | None) -> None:
     """Refuse a factorised form that ``materialise`` could not expand exactly within ``max_bytes``:
     checked from its shapes alone before anything is allocated, then its values."""
-    sizes = _shapes(stored, {**_FACTORISED_LAYOUT, **{name: (dtype, _MATERIAL_LAYOUT[name])
-                                                      for name, (dtype, _) in TENSORS.items() if name not in _MATERIAL}})
+    passed_through = {name: (dtype, _MATERIAL_LAYOUT[name]) for name, (dtype, _) in TENSORS.items()
+                      if name not in _MATERIAL}
+    sizes = _shapes(stored, {**_FACTORISED_LAYOUT, **passed_through})
     t, n, edges = sizes["T"], sizes["N"], sizes["Es"] * sizes["T"] + sizes["Ed"]
-    if stored["agent_valid"].shape[1] != t:
-        raise SampleFormatError(f"frame_time_s has {t} frames, agent_valid {stored['agent_valid'].shape[1]}")
     rest = sum(stored[name].nbytes for name in TENSORS if name not in _MATERIAL)
     # node_features (T N, 16) float32, edge_index (2, E) int32 and edge_type (E,) uint8
     _check_size(t * n * len(NODE_FEATURES) * 4 + edges * 9 + rest, max_bytes)

@@ -155,7 +155,8 @@ class ShardBatches(IterableDataset):
     def references(self, worker: int) -> list[SampleRef]:
         """The (shard, sample index) order that ``worker`` of this rank batches this epoch."""
         shard_seed = self._shard_seed()
-        refs = [(e, int(i)) for e, n in ((e, self.shard_set.verified_samples(e)) for e in self._partition(self.rank, worker))
+        counts = [(e, self.shard_set.verified_samples(e)) for e in self._partition(self.rank, worker)]
+        refs = [(e, int(i)) for e, n in counts
                 for i in (range(n) if shard_seed is None else shuffled_order(shard_seed, e.file, n))]
         if shard_seed is None:
             return refs
