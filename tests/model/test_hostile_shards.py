@@ -33,9 +33,9 @@ from tofg_model.data import ShardBatches, make_loader
 
 HONEST = factorise(world_sample(3.0))
 HONEST_BYTES = sum(v.nbytes for v in materialise(HONEST).values())  # the largest honest sample (all are alike)
-# what any read may take beside the samples: the manifest is read in chunks of 8 MiB, and the
-# interpreter's own objects
-FIXED_BYTES = 10 << 20
+# what any read may take beside the samples: a shard's 1 MiB read buffer, the interpreter's and
+# rich's own objects (measured: under 1 MiB once the modules are imported, see warm_imports)
+FIXED_BYTES = 4 << 20
 
 
 def write_set(root: Path, stored: list[dict[str, np.ndarray]]) -> Manifest:
@@ -73,6 +73,18 @@ def train_batches(root: Path) -> int:
         data = ShardBatches(shard_set, "train", batch_size=2, shuffle=True)
         data.set_epoch(0)
         return sum(1 for _ in make_loader(data))
+
+
+@pytest.fixture(scope="module", autouse=True)
+def warm_imports(tmp_path_factory):
+    """Run every measured command once on an honest set, so that the modules they import on
+    first use are not counted as what a mutation made them allocate."""
+    root = tmp_path_factory.mktemp("warm")
+    write_set(root, [HONEST])
+    train_batches(root)
+    inspect_shards(root)
+    for command in ("verify", "inspect"):
+        assert CliRunner().invoke(data_app, [command, str(root)]).exit_code == 0
 
 
 def with_tensor(name: str, value: np.ndarray) -> dict[str, np.ndarray]:
@@ -171,11 +183,15 @@ def test_cli_names_the_bad_sample_in_one_line(tmp_path):
 # --- the class: random mutations of a valid shard and manifest ---------------------------------
 
 SIZE_FIELDS = ("samples", "bytes")
-# bound on what reading any mutation may take: the limit on one
-# materialised sample (set to that below) three times (decoded record, output, collated batch),
-# and FIXED_BYTES
+# The bound on what reading a mutation may take: twice its largest stored sample (what the bytes
+# honestly describe: the decoded record, and a copy), three times the limit on one materialised
+# sample ($TOFG_MAX_SAMPLE_MB, set to twice the honest sample: its output, the collated batch and a
+# copy), and FIXED_BYTES.
 LIMIT_BYTES = 2 * HONEST_BYTES
-BOUND_BYTES = 3 * LIMIT_BYTES + FIXED_BYTES
+
+
+def bound_bytes(stored_bytes: int) -> int:
+    return 2 * stored_bytes + 3 * LIMIT_BYTES + FIXED_BYTES
 
 
 @st.composite
@@ -193,15 +209,19 @@ def mutations(draw) -> tuple[str, object]:
     return kind, (draw(st.sampled_from(["offset", "size"])), draw(st.integers(0, 2)), draw(huge))
 
 
-def mutate(root: Path, kind: str, what: object) -> bool:
-    """Write the mutated set at ``root``; False if the mutation cannot be written (a shape whose
-    data alone would be over 16 MB: the test does not make what a stranger would have to send)."""
+def mutate(root: Path, kind: str, what: object) -> int | None:
+    """Write the mutated set at ``root``; return its largest stored sample's bytes, or None if the
+    mutation cannot be written (a shape whose data alone would be over 16 MB: the test does not
+    make what a stranger would have to send)."""
     stored = [HONEST, HONEST, HONEST]
     if kind == "shape":
         name, dims = what
         if np.prod(dims, dtype=object) * HONEST[name].itemsize > 16 << 20:
-            return False
-        stored[1] = with_tensor(name, np.zeros(dims, HONEST[name].dtype))
+            return None
+        try:
+            stored[1] = with_tensor(name, np.zeros(dims, HONEST[name].dtype))
+        except ValueError:  # numpy refuses dimensions whose product, zeros left out, overflows
+            return None
     write_set(root, stored)
     manifest_path, shard = root / "manifest.json", root / "train" / "shard-00000.tofg"
     if kind == "manifest":
@@ -219,7 +239,7 @@ def mutate(root: Path, kind: str, what: object) -> bool:
         text = json.loads(manifest_path.read_text())  # the manifest vouches for the mutated bytes
         text["shards"][0]["sha256"] = hashlib.sha256(shard.read_bytes()).hexdigest()
         manifest_path.write_text(json.dumps(text))
-    return True
+    return max(sum(v.nbytes for v in sample.values()) for sample in stored)
 
 
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -228,12 +248,14 @@ def test_every_mutation_works_or_fails_with_one_named_error_in_bounded_memory(tm
                                                                                mutation):
     monkeypatch.setenv(MAX_SAMPLE_MB_ENV, str(LIMIT_BYTES / (1 << 20)))
     root = tmp_path_factory.mktemp("mutated")
-    if not mutate(root, *mutation):
+    stored_bytes = mutate(root, *mutation)
+    if stored_bytes is None:
         return
+    bound = bound_bytes(stored_bytes)
     verified = verify_shards(root, sample_check=materialiser)
     for command, run in (("train", lambda: train_batches(root)), ("inspect", lambda: inspect_shards(root))):
         peak, outcome = peak_bytes(run)
-        assert peak < BOUND_BYTES, (mutation, command, peak)
+        assert peak < bound, (mutation, command, peak)
         if isinstance(outcome, Exception):
             assert isinstance(outcome, ShardFormatError), (mutation, command, repr(outcome))
             assert not verified.ok, (mutation, command)  # what verify passes can be trained on
@@ -241,6 +263,6 @@ def test_every_mutation_works_or_fails_with_one_named_error_in_bounded_memory(tm
             assert verified.ok, mutation
     for args in (["verify", str(root)], ["inspect", str(root)]):  # the commands themselves: no traceback
         peak, result = peak_bytes(lambda: CliRunner().invoke(data_app, args))
-        assert peak < BOUND_BYTES and result.exit_code in (0, 1), (mutation, args, result.output)
+        assert peak < bound and result.exit_code in (0, 1), (mutation, args, result.output)
         assert result.exception is None or isinstance(result.exception, SystemExit), (mutation, args, result.output)
         assert args[0] != "verify" or (result.exit_code == 0) == verified.ok

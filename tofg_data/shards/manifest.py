@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import re
 import urllib.parse
 from collections.abc import Iterable, Mapping
@@ -321,10 +322,11 @@ def remote_error(url: str, error: BaseException) -> OSError:
                    else f"{url}: {type(innermost).__name__}")
 
 
-def read_bounded(stream: IO[bytes], limit: int, *, where: str) -> bytes:
-    """All of ``stream``, refusing (``ShardFormatError``) more than ``limit`` bytes."""
+def read_bounded(stream: IO[bytes], limit: int, *, where: str, chunk_bytes: int = _READ_CHUNK) -> bytes:
+    """All of ``stream``, refusing (``ShardFormatError``) more than ``limit`` bytes, read
+    ``chunk_bytes`` at a time (a read allocates its whole request first)."""
     parts, n = [], 0
-    while chunk := stream.read(min(_READ_CHUNK, limit + 1 - n)):
+    while chunk := stream.read(min(chunk_bytes, limit + 1 - n)):
         n += len(chunk)
         if n > limit:
             raise ShardFormatError(where, f"more than {limit} bytes")
@@ -348,7 +350,9 @@ def read_manifest(root_or_url: str | Path) -> Manifest:
     where = location.name(MANIFEST_NAME)
     if location.root is not None:
         with open(location.root / MANIFEST_NAME, "rb") as f:
-            data = read_bounded(f, MAX_MANIFEST_BYTES, where=where)
+            # in one read of the file's size (+1, to see growth): a small manifest costs no 8 MiB buffer
+            size = os.fstat(f.fileno()).st_size
+            data = read_bounded(f, MAX_MANIFEST_BYTES, where=where, chunk_bytes=min(size, MAX_MANIFEST_BYTES) + 1)
     else:
         with location.open_remote(MANIFEST_NAME) as f:
             data = read_remote(f, MAX_MANIFEST_BYTES, where=where)
