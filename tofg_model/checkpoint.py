@@ -41,6 +41,8 @@ FORMAT = "tofg-model-checkpoint/1"
 # the most parameters a model may have, whether from a checkpoint or --model-config: 2^27 (512 MiB
 # of float32 weights, 1.5 GiB with Adam's state) is over 200 times the paper's TOFG-GAT
 MAX_PARAMETERS = 1 << 27
+# what torch.optim.Adam (amsgrad off, as training makes it) keeps per parameter
+_ADAM_STATE = {"step", "exp_avg", "exp_avg_sq"}
 # the fields of a checkpoint that are read, and their types; a nested dict is a nested layout
 # (float fields accept ints: JSON and torch keep 0 for 0.0)
 _LAYOUT: dict[str, Any] = {
@@ -204,8 +206,10 @@ def _check_weights(checkpoint: dict[str, Any], path: Path) -> None:
     for index, entry in state.items():
         if not isinstance(index, int) or not 0 <= index < len(params) or not isinstance(entry, dict):
             raise fail(f"the optimizer state names parameter {index!r}; the model has {len(params)}")
+        if set(entry) != _ADAM_STATE or not all(isinstance(v, torch.Tensor) for v in entry.values()):
+            raise fail(f"the optimizer state of parameter {index} is not Adam's {sorted(_ADAM_STATE)} tensors")
         for key, value in entry.items():
-            if isinstance(value, torch.Tensor) and value.dim() and tuple(value.shape) != params[index]:
+            if tuple(value.shape) != (() if key == "step" else params[index]):
                 raise fail(f"the optimizer's {key} of parameter {index} is {tuple(value.shape)}, the parameter "
                            f"{params[index]}")
 

@@ -246,8 +246,11 @@ class _Run:
             self.best = dict(checkpoint["best"])
         self.model.to(dist.device)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.lr)
-        if checkpoint is not None:  # its lr is the run's: _resume_point refuses a change
-            self.optimizer.load_state_dict(checkpoint["optimizer"])
+        if checkpoint is not None:
+            # the per-parameter moments from the checkpoint (checked to fit); the group settings are
+            # the run's own (its lr: _resume_point refuses a change), never values read from a file
+            own_groups = self.optimizer.state_dict()["param_groups"]
+            self.optimizer.load_state_dict({"state": checkpoint["optimizer"]["state"], "param_groups": own_groups})
         cuda = dist.device.type == "cuda"
         objective = TrainingObjective(self.model, config.heading_weight)
         self.stepper = (DistributedDataParallel(objective, device_ids=[dist.device.index] if cuda else None)

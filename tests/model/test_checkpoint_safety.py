@@ -102,6 +102,9 @@ def test_weights_that_do_not_fit_the_config_are_refused_before_building(tmp_path
     first["exp_avg"] = torch.zeros(7)
     save_checkpoint(path, checkpoint)
     refused(path, r"the optimizer's exp_avg of parameter 0 is \(7,\)")
+    first["exp_avg"], first["step"] = torch.zeros(first["exp_avg_sq"].shape), "many"
+    save_checkpoint(path, checkpoint)
+    refused(path, r"the optimizer state of parameter 0 is not Adam's \['exp_avg', 'exp_avg_sq', 'step'\] tensors")
 
 
 def test_model_settings_are_bounded_and_must_be_an_object():
