@@ -159,6 +159,15 @@ def test_ddp_ranks_run_equal_step_counts(shards):
             assert batches == expected_batches(d)[:min(own)]
 
 
+def test_a_rank_opens_only_its_own_shards_to_count_them(shards):
+    """Its counts are verified from its shards; the other ranks' come from the manifest, as numbers."""
+    dataset = ShardBatches(shards, "train", batch_size=2, shuffle=True, rank=1, world_size=3, num_workers=2,
+                           equalise=True)
+    dataset.set_epoch(0)
+    own = {e.file for w in range(2) for e in dataset._partition(1, w)}
+    assert set(shards._readers) == own and len(own) < len(shards.shards("train"))
+
+
 def test_too_few_shards_for_the_ranks_is_refused(shards):
     dataset = ShardBatches(shards, "val", batch_size=2, shuffle=True, rank=0, world_size=2, num_workers=2,
                            equalise=True)

@@ -20,10 +20,14 @@ machine and for any timing):
 
 DDP ranks must run the same number of optimizer steps, or the gradient all-reduce hangs. With
 ``equalise=True`` (training) every rank stops after ``min`` over ranks of its batch count, computed
-from the shards' own sample counts (opened and verified first, never the manifest's claim alone: a
-lying manifest cannot size anything) and the partition: the surplus batches (the last rounds of the
+from the sample counts and the partition: the surplus batches (the last rounds of the
 fuller ranks) are left out of that epoch; a new shard shuffle each epoch leaves out different ones.
 Evaluation (``equalise=False``) reads every sample exactly once.
+
+A rank's own counts are read from its shards (opened and verified first), never from the manifest
+alone: what it allocates (its order of references) is sized by them, so a lying manifest cannot
+size anything. Other ranks' counts are the manifest's, used only as numbers (each at most 2^24,
+checked when it was read); a rank whose shards hold other counts fails on its own verification.
 
 Mid-epoch resume: ``set_epoch(epoch, skip=k)`` leaves out the first ``k`` batches of the epoch's
 order (each worker drops its share of them as references, without decoding), so the run continues
@@ -130,11 +134,12 @@ class ShardBatches(IterableDataset):
                                         num_workers=self.slots, shuffle_seed=self._shard_seed())
 
     def worker_batches(self, rank: int | None = None) -> list[int]:
-        """Batches each worker of ``rank`` (default: this one) makes this epoch, from the verified
-        sample counts of its shards."""
+        """Batches each worker of ``rank`` (default: this one) makes this epoch: from the verified
+        sample counts of this rank's shards, the manifest's of another rank's (see the module
+        docstring)."""
         rank = self.rank if rank is None else rank
-        return [-(-sum(map(self.shard_set.verified_samples, self._partition(rank, w))) // self.batch_size)
-                for w in range(self.slots)]
+        count = self.shard_set.verified_samples if rank == self.rank else (lambda entry: entry.samples)
+        return [-(-sum(map(count, self._partition(rank, w))) // self.batch_size) for w in range(self.slots)]
 
     def steps(self) -> int:
         """Batches of this rank's epoch before any skip: its own count, or with ``equalise`` the
