@@ -450,8 +450,9 @@ def verify(
 ) -> None:
     """Check a shard set: the manifest, every shard's size, sha256 and structure, and that every
     sample decodes and holds a TOFG sample that training can use as it is (shapes, index ranges,
-    finite values, size once materialised). Names each shard (and sample) that is wrong; exit
-    code 1 if any. A set that verify passes can be trained on."""
+    finite values, size once materialised: at most $TOFG_MAX_SAMPLE_MB MiB, default 256). Names
+    each shard (and sample) that is wrong; exit code 1 if any. A set that verify passes can be
+    trained on."""
     from tofg_data.shards.format import ShardFormatError
     from tofg_data.shards.verify import verify_shards
     from tofg_data.tofg.factorised import materialiser

@@ -75,6 +75,10 @@ def train(
     --out, and evaluates best.pt on the test split at the end. Ctrl-C or SIGTERM: the step in
     progress finishes, last.pt is saved, and --resume continues exactly there. Multi-process:
     torchrun --nproc_per_node N -m tofg_model.train with these options (gloo on CPU, nccl on CUDA).
+
+    Shards and checkpoints are untrusted input (README.md, Trust): a sample that would take more
+    than $TOFG_MAX_SAMPLE_MB MiB (default 256) once materialised, and a model of more than 2^27
+    parameters, are refused.
     """
     from tofg_model.budget import budget as named_budget
     from tofg_model.train import TrainingInterrupted, run_config, train as run_training
