@@ -3,14 +3,15 @@ the file or the option, and a non-zero exit; never a traceback, never a silent r
 
 from __future__ import annotations
 
-import json
+import functools
+import http.server
+import threading
 
 import pytest
 from typer.testing import CliRunner
 
 from cli.data import app as data_app
 from cli.model import app as model_app
-from tofg_data.synth.generate import LOGS_DIR
 
 runner = CliRunner()
 
@@ -60,10 +61,6 @@ def test_a_missing_or_broken_maps_json_is_named(exact_world, tmp_path):
 
 def test_remote_failures_say_why(tmp_path):
     """Case 6: a 404 and a closed port."""
-    import functools
-    import http.server
-    import threading
-
     class Quiet(http.server.SimpleHTTPRequestHandler):
         def log_message(self, *args) -> None:
             pass
@@ -97,4 +94,3 @@ def test_values_are_checked_not_replaced(exact_scenes, tmp_path):
                        code=2)
         assert "buffer_size" not in text
     refused(data_app, ["inspect", tmp_path, "--cache-max-gb", "0"], "--cache-max-gb is 0.0; it must be > 0", code=2)
-    assert json.loads("{}") == {}

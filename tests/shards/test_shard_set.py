@@ -335,7 +335,8 @@ def endless(tmp_path):
 
 
 def test_a_download_stops_at_the_manifests_size_and_leaves_nothing(endless, tmp_path):
-    """Issue 16 case 3: a server streaming without end writes at most the listed size, once."""
+    """Issue 16 case 3: a server streaming without end is cut off after the listed size, and the
+    partial file is deleted."""
     url, handler = endless
     cache = tmp_path / "cache"
     with pytest.raises(ShardFormatError, match=r"server sends more than the 1048576 bytes the manifest lists"):
