@@ -252,3 +252,18 @@ def test_ray_and_the_local_pool_write_the_same_bytes(exact_world, tmp_path):
     summary = ingest([exact_world.root], exact_world.maps, ray_out, IngestConfig(workers=2, executor="ray"))
     assert [o.status for o in summary.outcomes] == [OK] * len(exact_world.logs)
     assert _tree(ray_out) == _tree(local)
+
+
+def test_a_map_without_the_layers_no_stage_uses_is_ingested(exact_world, tmp_path):
+    """Issue 16 case 8: the devkit reads a map without traffic_lights (or the other feature layers
+    no stage uses); so does ingest."""
+    maps = tmp_path / "maps"
+    shutil.copytree(exact_world.maps, maps)
+    with LogDB(exact_world.logs[0]) as db:
+        gpkg = map_gpkg_path(maps, db.log().map_version)
+    con = sqlite3.connect(gpkg)
+    for layer in ("traffic_lights", "crosswalks", "walkways", "boundaries"):
+        con.execute(f'DROP TABLE "{layer}"')
+    con.close()
+    summary = ingest([exact_world.logs[0]], maps, tmp_path / "scenes")
+    assert not summary.failed and summary.count(OK) == 1
