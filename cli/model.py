@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 from typing import Any
@@ -11,21 +10,24 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
+from cli.common import (CACHE_DIR_HELP, CACHE_MAX_GB, CACHE_MAX_HELP, cache_max_bytes, error_boundary, json_object,
+                        print_error)
+
+console = Console()
+if not console.is_terminal:  # logs and CI: wide enough that tables and progress lines stay readable
+    console = Console(width=160)
 app = typer.Typer(
     help="TOFG models: stream TOFG shards to train and evaluate TOFG-GAT and the baselines.",
     no_args_is_help=True,
     add_completion=False,
+    cls=error_boundary(console),
 )
-console = Console()
 BUDGET_HELP = ("Training budget: paper (Adam lr 1e-5, batch 3, 60 epochs), cpu (what a 2-core machine finishes; "
                "tofg_model/budget.py) or smoke (tests); explicit flags override its fields.")
-if not console.is_terminal:  # logs and CI: wide enough that tables and progress lines stay readable
-    console = Console(width=160)
 
 
 def _error(message: object) -> None:
-    """An error line; the message is printed as text (paths and reasons may hold brackets)."""
-    console.print(f"[red]error:[/red] {escape(str(message))}")
+    print_error(console, message)
 
 
 @app.callback()
@@ -50,9 +52,9 @@ def train(
     model_config: str | None = typer.Option(None, "--model-config",
                                             help="""JSON of model settings over its defaults: '{"hidden": 64}'."""),
     budget: str | None = typer.Option(None, "--budget", help=BUDGET_HELP),
-    epochs: int | None = typer.Option(None, "--epochs", help="Epochs (default 60, the paper's)."),
+    epochs: int | None = typer.Option(None, "--epochs", min=1, help="Epochs (default 60, the paper's)."),
     lr: float | None = typer.Option(None, "--lr", help="Adam learning rate (default 1e-5)."),
-    batch_size: int | None = typer.Option(None, "--batch-size", help="Samples per step and rank (default 3)."),
+    batch_size: int | None = typer.Option(None, "--batch-size", min=1, help="Samples per step and rank (default 3)."),
     schedule: str | None = typer.Option(None, "--schedule", help="Learning rate: constant (default) or cosine."),
     warmup_steps: int | None = typer.Option(None, "--warmup-steps", help="Linear warm-up steps (default 0)."),
     grad_clip_norm: float | None = typer.Option(None, "--grad-clip-norm",
@@ -60,11 +62,12 @@ def train(
     seed: int | None = typer.Option(None, "--seed", help="Initial weights and data order (default 0)."),
     heading_weight: float | None = typer.Option(None, "--heading-weight",
                                                    help="Weight of the heading term of the loss (default 1)."),
-    workers: int | None = typer.Option(None, "--workers", help="DataLoader workers per rank (default 2)."),
-    buffer_size: int | None = typer.Option(None, "--buffer-size", help="Shuffle buffer, samples (default 256)."),
+    workers: int | None = typer.Option(None, "--workers", min=0, help="DataLoader workers per rank (default 2)."),
+    buffer_size: int | None = typer.Option(None, "--buffer-size", min=1, help="Shuffle buffer, samples (default 256)."),
     device: str = typer.Option("auto", "--device", help="auto (CUDA if available), cpu or cuda."),
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last.pt."),
-    cache_dir: Path | None = typer.Option(None, "--cache-dir", help="Cache of downloaded shards."),
+    cache_dir: Path | None = typer.Option(None, "--cache-dir", help=CACHE_DIR_HELP),
+    cache_max_gb: float = typer.Option(CACHE_MAX_GB, "--cache-max-gb", help=CACHE_MAX_HELP),
 ) -> None:
     """Train a model on TOFG shards, by the paper's protocol unless a --budget or flags say otherwise.
 
@@ -72,6 +75,10 @@ def train(
     --out, and evaluates best.pt on the test split at the end. Ctrl-C or SIGTERM: the step in
     progress finishes, last.pt is saved, and --resume continues exactly there. Multi-process:
     torchrun --nproc_per_node N -m tofg_model.train with these options (gloo on CPU, nccl on CUDA).
+
+    Shards and checkpoints are untrusted input (README.md, Trust): a sample that would take more
+    than $TOFG_MAX_SAMPLE_MB MiB (default 256) once materialised, and a model of more than 2^27
+    parameters, are refused.
     """
     from tofg_model.budget import budget as named_budget
     from tofg_model.train import TrainingInterrupted, run_config, train as run_training
@@ -84,9 +91,10 @@ def train(
         if budget is not None:
             given = {**named_budget(budget).settings(), **given}
         if model_config is not None:
-            given["model_config"] = json.loads(model_config)
+            given["model_config"] = json_object("--model-config", model_config)
         config = run_config(out, given, resume)
-        run_training(shards, out, config, resume=resume, device=device, cache_dir=cache_dir, console=console)
+        run_training(shards, out, config, resume=resume, device=device, cache_dir=cache_dir,
+                     cache_max_bytes=cache_max_bytes(console, cache_max_gb), console=console)
     except TrainingInterrupted as stopped:
         if os.environ.get("RANK", "0") == "0":  # under torchrun every rank stops; one says so
             console.print(f"[yellow]{escape(str(stopped))}[/yellow]")
@@ -104,10 +112,12 @@ def evaluate(
                                          help="Instead of a checkpoint, a reference predictor: constant-velocity, "
                                               "constant-turn-rate or stationary."),
     split: str = typer.Option("test", "--split", help="Split to evaluate."),
-    batch_size: int | None = typer.Option(None, "--batch-size", help="Samples per batch (default: the training one)."),
-    workers: int = typer.Option(0, "--workers", help="DataLoader workers."),
+    batch_size: int | None = typer.Option(None, "--batch-size", min=1,
+                                          help="Samples per batch (default: the training one)."),
+    workers: int = typer.Option(0, "--workers", min=0, help="DataLoader workers."),
     device: str = typer.Option("auto", "--device", help="auto (CUDA if available), cpu or cuda."),
-    cache_dir: Path | None = typer.Option(None, "--cache-dir", help="Cache of downloaded shards."),
+    cache_dir: Path | None = typer.Option(None, "--cache-dir", help=CACHE_DIR_HELP),
+    cache_max_gb: float = typer.Option(CACHE_MAX_GB, "--cache-max-gb", help=CACHE_MAX_HELP),
 ) -> None:
     """Evaluate a checkpoint, or a reference predictor (--model), on a split: ADE, FDE (m), AHE,
     FHE (rad), and minADE / minFDE over the proposals of a multi-mode model.
@@ -121,13 +131,14 @@ def evaluate(
     if (checkpoint is None) == (reference is None):
         _error("give either --checkpoint or --model (a reference predictor)")
         raise typer.Exit(2)
+    cache = {"cache_dir": cache_dir, "cache_max_bytes": cache_max_bytes(console, cache_max_gb)}
     try:
         if checkpoint is not None:
             result = evaluate_checkpoint(checkpoint, shards, split, device=device, batch_size=batch_size,
-                                         workers=workers, cache_dir=cache_dir)
+                                         workers=workers, **cache)
         else:
-            result = evaluate_reference(reference, shards, split, device=device, batch_size=batch_size or 16,
-                                        workers=workers, cache_dir=cache_dir)
+            result = evaluate_reference(reference, shards, split, device=device,
+                                        batch_size=16 if batch_size is None else batch_size, workers=workers, **cache)
     except (ValueError, OSError) as exc:
         _error(exc)
         raise typer.Exit(2) from None
@@ -155,9 +166,10 @@ def compare(
     split: str = typer.Option("test", "--split", help="Split evaluated (val if the shards have no test split)."),
     model_configs: str | None = typer.Option(None, "--model-configs",
                                              help="""JSON of per-model settings: '{"tofg-gat": {"hidden": 64}}'."""),
-    workers: int = typer.Option(0, "--workers", help="DataLoader workers."),
+    workers: int = typer.Option(0, "--workers", min=0, help="DataLoader workers."),
     device: str = typer.Option("auto", "--device", help="auto (CUDA if available), cpu or cuda."),
-    cache_dir: Path | None = typer.Option(None, "--cache-dir", help="Cache of downloaded shards."),
+    cache_dir: Path | None = typer.Option(None, "--cache-dir", help=CACHE_DIR_HELP),
+    cache_max_gb: float = typer.Option(CACHE_MAX_GB, "--cache-max-gb", help=CACHE_MAX_HELP),
 ) -> None:
     """Train and evaluate every model on the same shards, seeds and budget, evaluate the reference
     predictors (constant velocity, constant turn rate, stationary) on the same split, and write the
@@ -175,8 +187,9 @@ def compare(
                      if v is not None}
         config = CompareConfig(models=parse_models(models), seeds=tuple(int(s) for s in seeds.split(",")),
                                **{**named_budget(budget).settings(), **overrides}, workers=workers, split=split,
-                               model_configs=json.loads(model_configs) if model_configs else {})
-        report = run_compare(shards, out, config, device=device, cache_dir=cache_dir, console=console)
+                               model_configs=json_object("--model-configs", model_configs) if model_configs else {})
+        report = run_compare(shards, out, config, device=device, cache_dir=cache_dir,
+                             cache_max_bytes=cache_max_bytes(console, cache_max_gb), console=console)
     except TrainingInterrupted as stopped:  # the run in progress saved its last.pt: the same command resumes
         console.print(f"[yellow]{escape(str(stopped))}[/yellow]; run the same compare again to resume")
         raise typer.Exit(130) from None

@@ -43,18 +43,24 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from torch.nn.parallel import DistributedDataParallel
 
 from tofg_data.atomic_files import atomic_output, write_text_atomic
-from tofg_data.shards.shard_set import ShardSet
-from tofg_model.checkpoint import check_shards, data_identity, load_checkpoint, save_checkpoint
+from tofg_data.shards.shard_set import DEFAULT_CACHE_MAX_BYTES, ShardSet
+from tofg_model.checkpoint import (bounded_model, check_shards, data_identity, load_checkpoint, load_weights,
+                                   save_checkpoint)
 from tofg_model.data import ShardBatches, make_loader
 from tofg_model.distributed import Dist, start, stop
 from tofg_model.evaluate import EvalResult, evaluate_checkpoint, metrics_table, require_samples, run_evaluation
 from tofg_model.metrics import METRICS
-from tofg_model.models import MODELS, build_model
+from tofg_model.models import MODELS
 from tofg_model.objective import TrainingObjective
 from tofg_model.schedule import SCHEDULES, learning_rate
 
 LAST, BEST, METRICS_FILE, PLOT = "last.pt", "best.pt", "metrics.jsonl", "loss.png"
 RESUMABLE = ("epochs",)  # what a resumed run may change: the rest fix its model, data order and steps
+
+
+# the Python types that each annotation of TrainConfig admits (ints are floats too)
+_FIELD_TYPES: dict[str, type | tuple[type, ...]] = {"str": str, "int": int, "float": (int, float),
+                                                    "dict[str, Any]": dict}
 
 
 @dataclass(frozen=True)
@@ -81,6 +87,10 @@ class TrainConfig:
     test_split: str = "test"
 
     def __post_init__(self) -> None:
+        for f in fields(self):  # a resumed run's settings come from a checkpoint: untrusted
+            value = getattr(self, f.name)
+            if not isinstance(value, _FIELD_TYPES[f.type]) or isinstance(value, bool):
+                raise ValueError(f"training setting {f.name} is {value!r}, not {f.type}")
         if self.model not in MODELS:
             raise ValueError(f"unknown model {self.model!r}; choose one of {', '.join(sorted(MODELS))}")
         if self.epochs < 1 or self.batch_size < 1 or self.buffer_size < 1 or self.workers < 0:
@@ -166,23 +176,25 @@ class StopRequests:
 
 
 def train(shards: str | Path, out: Path, config: TrainConfig | None = None, *, resume: bool = False,
-          device: str = "auto", cache_dir: Path | None = None, console: Console | None = None) -> TrainResult:
+          device: str = "auto", cache_dir: Path | None = None, cache_max_bytes: int = DEFAULT_CACHE_MAX_BYTES,
+          console: Console | None = None) -> TrainResult:
     """Train ``config`` on ``shards`` into the run folder ``out`` (see the module docstring), or with
     ``resume`` continue the run there. Under ``torchrun`` every rank calls it. ``console``: where
-    rank 0 shows progress and the final table (None: silent)."""
+    rank 0 shows progress and the final table (None: silent). ``cache_dir``, ``cache_max_bytes``: as in
+    ``ShardSet.open``."""
     out = Path(out)
     dist = start(device)
     console = console if dist.is_main else None
     try:
         with StopRequests() as stops:
-            return _train(shards, out, config, resume, dist, cache_dir, console, stops)
+            return _train(shards, out, config, resume, dist, cache_dir, cache_max_bytes, console, stops)
     finally:
         stop(dist)
 
 
 def _train(shards: str | Path, out: Path, config: TrainConfig | None, resume: bool, dist: Dist,
-           cache_dir: Path | None, console: Console | None, stops: StopRequests) -> TrainResult:
-    with ShardSet.open(shards, cache_dir=cache_dir) as shard_set:
+           cache_dir: Path | None, cache_max_bytes: int, console: Console | None, stops: StopRequests) -> TrainResult:
+    with ShardSet.open(shards, cache_dir=cache_dir, cache_max_bytes=cache_max_bytes) as shard_set:
         checkpoint = _resume_point(out, config, dist, shard_set) if resume else None
         if checkpoint is None and (out / LAST).exists():
             raise FileExistsError(f"{out} already holds a run ({LAST}): pass --resume to continue it, or choose "
@@ -204,7 +216,8 @@ def _train(shards: str | Path, out: Path, config: TrainConfig | None, resume: bo
     test = None
     if has_test and (out / BEST).exists():
         test = evaluate_checkpoint(out / BEST, shards, config.test_split, batch_size=config.batch_size,
-                                   workers=config.workers, cache_dir=cache_dir, dist=dist)
+                                   workers=config.workers, cache_dir=cache_dir, cache_max_bytes=cache_max_bytes,
+                                   dist=dist)
         if console is not None:
             console.print(metrics_table(test, f"{out / BEST} (epoch {run.best['epoch']}) on {config.test_split}"))
     if console is not None:
@@ -221,12 +234,12 @@ class _Run:
         self.out, self.config, self.dist = out, config, dist
         self.identity = data_identity(shard_set.location, shard_set.manifest)
         torch.manual_seed(config.seed)  # the same initial weights on every rank
-        self.model = build_model(config.model, config.model_config)
+        self.model = bounded_model(config.model, config.model_config)
         self.progress: dict[str, Any] = {"epoch": 0, "batches_done": 0, "world_size": dist.world_size,
                                          "train_loss_sum": 0.0, "train_samples": 0, "seconds": 0.0}
         self.best: dict[str, Any] = {"val_loss": math.inf, "epoch": 0}
         if checkpoint is not None:
-            self.model.load_state_dict(checkpoint["model"]["state"])
+            load_weights(self.model, checkpoint["model"]["state"], out / LAST)
             self.progress = {**checkpoint["progress"], "world_size": dist.world_size}
             if not dist.is_main:  # rank 0 carries the interrupted epoch's loss sums of all ranks
                 self.progress.update(train_loss_sum=0.0, train_samples=0)
@@ -236,8 +249,11 @@ class _Run:
         # (2.2 against 13.5 ms a step for mmTransformer's 221 tensors on one CPU thread)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.lr,
                                           fused=dist.device.type in ("cpu", "cuda"))
-        if checkpoint is not None:  # its lr is the run's: _resume_point refuses a change
-            self.optimizer.load_state_dict(checkpoint["optimizer"])
+        if checkpoint is not None:
+            # the per-parameter moments from the checkpoint (checked to fit); the group settings are
+            # the run's own (its lr: _resume_point refuses a change), never values read from a file
+            own_groups = self.optimizer.state_dict()["param_groups"]
+            self.optimizer.load_state_dict({"state": checkpoint["optimizer"]["state"], "param_groups": own_groups})
         cuda = dist.device.type == "cuda"
         objective = TrainingObjective(self.model, config.heading_weight)
         self.stepper = (DistributedDataParallel(objective, device_ids=[dist.device.index] if cuda else None)

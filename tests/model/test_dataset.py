@@ -159,6 +159,15 @@ def test_ddp_ranks_run_equal_step_counts(shards):
             assert batches == expected_batches(d)[:min(own)]
 
 
+def test_a_rank_opens_only_its_own_shards_to_count_them(shards):
+    """Its counts are verified from its shards; the other ranks' come from the manifest, as numbers."""
+    dataset = ShardBatches(shards, "train", batch_size=2, shuffle=True, rank=1, world_size=3, num_workers=2,
+                           equalise=True)
+    dataset.set_epoch(0)
+    own = {e.file for w in range(2) for e in dataset._partition(1, w)}
+    assert set(shards._readers) == own and len(own) < len(shards.shards("train"))
+
+
 def test_too_few_shards_for_the_ranks_is_refused(shards):
     dataset = ShardBatches(shards, "val", batch_size=2, shuffle=True, rank=0, world_size=2, num_workers=2,
                            equalise=True)
@@ -182,8 +191,8 @@ def test_mid_epoch_resume_yields_exactly_the_remaining_batches(shards, workers):
 
 def test_skipped_batches_are_not_decoded(shards, monkeypatch):
     decoded = []
-    real = dataset_module.materialise
-    monkeypatch.setattr(dataset_module, "materialise", lambda s: decoded.append(1) or real(s))
+    real = dataset_module.materialiser
+    monkeypatch.setattr(dataset_module, "materialiser", lambda config: lambda s: decoded.append(1) or real(config)(s))
     dataset = ShardBatches(shards, "train", batch_size=4, shuffle=True)
     remaining = epoch_batches(dataset, 0, skip=5)
     assert len(decoded) == sum(len(b) for b in remaining) == 32 - 5 * 4

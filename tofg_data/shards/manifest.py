@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import re
 import urllib.parse
 from collections.abc import Iterable, Mapping
@@ -15,7 +16,7 @@ from typing import IO, Any
 import fsspec
 
 from tofg_data.atomic_files import write_text_atomic
-from tofg_data.shards.format import FORMAT_VERSION, HEADER_SIZE, INDEX_ENTRY_SIZE, ShardFormatError
+from tofg_data.shards.format import FORMAT_VERSION, HEADER_SIZE, INDEX_ENTRY_SIZE, MAX_SAMPLES, ShardFormatError
 
 MANIFEST_NAME = "manifest.json"
 FORMAT_NAME = "tofg-shards"
@@ -237,6 +238,8 @@ def parse_manifest(data: bytes, *, where: str) -> Manifest:
             raise fail(f"{what}.file {s['file']!r} is listed twice")
         seen.add(s["file"].casefold())
         samples = _int(s["samples"], 0, f"{what}.samples", fail)
+        if samples > MAX_SAMPLES:  # the shard header's own limit
+            raise fail(f"{what}.samples is {samples}; a shard holds at most {MAX_SAMPLES}")
         size = _int(s["bytes"], HEADER_SIZE, f"{what}.bytes", fail)
         if size < HEADER_SIZE + samples * (INDEX_ENTRY_SIZE + 1):
             raise fail(f"{what}: {size} bytes cannot hold {samples} samples")
@@ -291,22 +294,54 @@ class Location:
         return str(self.root / relative) if self.root is not None else f"{self.url}/{relative}"
 
     def open_remote(self, relative: str) -> IO[bytes]:
-        """A sequential binary stream of a file inside a remote set."""
-        fs, path = fsspec.core.url_to_fs(self.name(relative))
-        protocols = {fs.protocol} if isinstance(fs.protocol, str) else set(fs.protocol)
-        # fsspec's random-access HTTP file needs Range support; a plain stream works with any server
-        return fs.open(path, "rb", **({"block_size": 0} if protocols & {"http", "https"} else {}))
+        """A sequential binary stream of a file inside a remote set; a failure to open it is an
+        ``OSError`` that says why (``remote_error``)."""
+        url = self.name(relative)
+        try:
+            fs, path = fsspec.core.url_to_fs(url)
+            protocols = {fs.protocol} if isinstance(fs.protocol, str) else set(fs.protocol)
+            # fsspec's random-access HTTP file needs Range support; a plain stream works with any server
+            return fs.open(path, "rb", **({"block_size": 0} if protocols & {"http", "https"} else {}))
+        except Exception as exc:  # each fsspec backend raises its own kinds
+            raise remote_error(url, exc) from None
 
 
-def read_bounded(stream: IO[bytes], limit: int, *, where: str) -> bytes:
-    """All of ``stream``, refusing (``ShardFormatError``) more than ``limit`` bytes."""
+def remote_error(url: str, error: BaseException) -> OSError:
+    """A failure of fsspec at ``url`` as an ``OSError`` whose message says why: the HTTP status
+    and reason, or the innermost cause (fsspec's own FileNotFoundError holds only the URL). A 404
+    stays a ``FileNotFoundError``."""
+    chain = [error]
+    while (cause := chain[-1].__cause__ or chain[-1].__context__) is not None and len(chain) < 16:
+        chain.append(cause)
+    status = next((e for e in chain if isinstance(getattr(e, "status", None), int)), None)
+    if status is not None:
+        kind = FileNotFoundError if status.status == 404 else OSError
+        return kind(f"{url}: HTTP {status.status} ({getattr(status, 'message', '') or 'no reason given'})")
+    innermost = chain[-1]
+    return OSError(f"{url}: {type(innermost).__name__}: {innermost}" if str(innermost) != url
+                   else f"{url}: {type(innermost).__name__}")
+
+
+def read_bounded(stream: IO[bytes], limit: int, *, where: str, chunk_bytes: int = _READ_CHUNK) -> bytes:
+    """All of ``stream``, refusing (``ShardFormatError``) more than ``limit`` bytes, read
+    ``chunk_bytes`` at a time (a read allocates its whole request first)."""
     parts, n = [], 0
-    while chunk := stream.read(min(_READ_CHUNK, limit + 1 - n)):
+    while chunk := stream.read(min(chunk_bytes, limit + 1 - n)):
         n += len(chunk)
         if n > limit:
             raise ShardFormatError(where, f"more than {limit} bytes")
         parts.append(chunk)
     return b"".join(parts)
+
+
+def read_remote(stream: IO[bytes], limit: int, *, where: str) -> bytes:
+    """``read_bounded`` of a remote stream, whose failures are ``remote_error``s."""
+    try:
+        return read_bounded(stream, limit, where=where)
+    except ShardFormatError:
+        raise
+    except Exception as exc:  # a connection that breaks midway raises the backend's own kinds
+        raise remote_error(where, exc) from None
 
 
 def read_manifest(root_or_url: str | Path) -> Manifest:
@@ -315,8 +350,10 @@ def read_manifest(root_or_url: str | Path) -> Manifest:
     where = location.name(MANIFEST_NAME)
     if location.root is not None:
         with open(location.root / MANIFEST_NAME, "rb") as f:
-            data = read_bounded(f, MAX_MANIFEST_BYTES, where=where)
+            # in one read of the file's size (+1, to see growth): a small manifest costs no 8 MiB buffer
+            size = os.fstat(f.fileno()).st_size
+            data = read_bounded(f, MAX_MANIFEST_BYTES, where=where, chunk_bytes=min(size, MAX_MANIFEST_BYTES) + 1)
     else:
         with location.open_remote(MANIFEST_NAME) as f:
-            data = read_bounded(f, MAX_MANIFEST_BYTES, where=where)
+            data = read_remote(f, MAX_MANIFEST_BYTES, where=where)
     return parse_manifest(data, where=where)

@@ -20,9 +20,14 @@ machine and for any timing):
 
 DDP ranks must run the same number of optimizer steps, or the gradient all-reduce hangs. With
 ``equalise=True`` (training) every rank stops after ``min`` over ranks of its batch count, computed
-from the manifest's sample counts and the partition: the surplus batches (the last rounds of the
+from the sample counts and the partition: the surplus batches (the last rounds of the
 fuller ranks) are left out of that epoch; a new shard shuffle each epoch leaves out different ones.
 Evaluation (``equalise=False``) reads every sample exactly once.
+
+A rank's own counts are read from its shards (opened and verified first), never from the manifest
+alone: what it allocates (its order of references) is sized by them, so a lying manifest cannot
+size anything. Other ranks' counts are the manifest's, used only as numbers (each at most 2^24,
+checked when it was read); a rank whose shards hold other counts fails on its own verification.
 
 Mid-epoch resume: ``set_epoch(epoch, skip=k)`` leaves out the first ``k`` batches of the epoch's
 order (each worker drops its share of them as references, without decoding), so the run continues
@@ -38,9 +43,10 @@ from typing import TypeVar
 import numpy as np
 from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 
+from tofg_data.shards.format import ShardFormatError
 from tofg_data.shards.manifest import ShardEntry
 from tofg_data.shards.shard_set import ShardSet, shuffled_order
-from tofg_data.tofg.factorised import materialise
+from tofg_data.tofg.factorised import materialiser
 from tofg_model.data.batch import TofgBatch, collate
 
 SampleRef = tuple[ShardEntry, int]  # a shard and a sample index in it
@@ -90,8 +96,10 @@ class ShardBatches(IterableDataset):
                  equalise: bool = False) -> None:
         if split not in shard_set.splits:
             raise ValueError(f"{shard_set.location} has no split {split!r} (it has {', '.join(shard_set.splits)})")
-        if batch_size < 1 or buffer_size < 1 or num_workers < 0:
-            raise ValueError("batch_size and buffer_size must be >= 1, num_workers >= 0")
+        for name, value, minimum in (("batch size", batch_size, 1), ("shuffle buffer size", buffer_size, 1),
+                                     ("number of DataLoader workers", num_workers, 0)):
+            if value < minimum:
+                raise ValueError(f"the {name} is {value}; it must be >= {minimum}")
         self.shard_set = shard_set
         self.split = split
         self.batch_size = batch_size
@@ -126,9 +134,12 @@ class ShardBatches(IterableDataset):
                                         num_workers=self.slots, shuffle_seed=self._shard_seed())
 
     def worker_batches(self, rank: int | None = None) -> list[int]:
-        """Batches each worker of ``rank`` (default: this one) makes this epoch, from the manifest."""
+        """Batches each worker of ``rank`` (default: this one) makes this epoch: from the verified
+        sample counts of this rank's shards, the manifest's of another rank's (see the module
+        docstring)."""
         rank = self.rank if rank is None else rank
-        return [-(-sum(e.samples for e in self._partition(rank, w)) // self.batch_size) for w in range(self.slots)]
+        count = self.shard_set.verified_samples if rank == self.rank else (lambda entry: entry.samples)
+        return [-(-sum(map(count, self._partition(rank, w))) // self.batch_size) for w in range(self.slots)]
 
     def steps(self) -> int:
         """Batches of this rank's epoch before any skip: its own count, or with ``equalise`` the
@@ -149,8 +160,9 @@ class ShardBatches(IterableDataset):
     def references(self, worker: int) -> list[SampleRef]:
         """The (shard, sample index) order that ``worker`` of this rank batches this epoch."""
         shard_seed = self._shard_seed()
-        refs = [(e, int(i)) for e in self._partition(self.rank, worker)
-                for i in (range(e.samples) if shard_seed is None else shuffled_order(shard_seed, e.file, e.samples))]
+        counts = [(e, self.shard_set.verified_samples(e)) for e in self._partition(self.rank, worker)]
+        refs = [(e, int(i)) for e, n in counts
+                for i in (range(n) if shard_seed is None else shuffled_order(shard_seed, e.file, n))]
         if shard_seed is None:
             return refs
         bits = np.random.PCG64(np.random.SeedSequence([self.seed, self.epoch, self.rank, worker]))
@@ -170,16 +182,35 @@ class ShardBatches(IterableDataset):
         mine = [j for w, j in order[self.skip:self.steps()] if w == worker]
         refs = self.references(worker)
         size = self.batch_size
-        for j in mine:
-            yield collate([materialise(self.shard_set.reader(entry)[index])
-                           for entry, index in refs[j * size:(j + 1) * size]])
+        transform = materialiser(self.shard_set.manifest.config)
+        try:
+            for j in mine:
+                yield collate([self.shard_set.reader(entry).read(index, transform)
+                               for entry, index in refs[j * size:(j + 1) * size]])
+        except ShardFormatError as exc:
+            if info is None:
+                raise
+            # the DataLoader would rebuild the error from its traceback text; the main process
+            # raises it as it is (_Loader)
+            yield exc
+
+
+class _Loader(DataLoader):
+    """A DataLoader that raises, as itself, a ``ShardFormatError`` that a worker handed over."""
+
+    def __iter__(self) -> Iterator[TofgBatch]:
+        for batch in super().__iter__():
+            if isinstance(batch, ShardFormatError):
+                raise batch
+            yield batch
 
 
 def make_loader(dataset: ShardBatches, *, pin_memory: bool = False) -> DataLoader:
     """The DataLoader of ``dataset``: its worker count, whole batches from the workers (no
-    re-batching), workers made anew each epoch so they see ``set_epoch``."""
-    return DataLoader(dataset, batch_size=None, num_workers=dataset.num_workers, pin_memory=pin_memory,
-                      worker_init_fn=_ignore_interrupts if dataset.num_workers else None)
+    re-batching), workers made anew each epoch so they see ``set_epoch``. A bad sample read in
+    a worker is raised in the main process as the ``ShardFormatError`` naming it."""
+    return _Loader(dataset, batch_size=None, num_workers=dataset.num_workers, pin_memory=pin_memory,
+                   worker_init_fn=_ignore_interrupts if dataset.num_workers else None)
 
 
 def _ignore_interrupts(worker_id: int) -> None:
