@@ -19,7 +19,8 @@ Timing: the variants take turns within each round, and the fastest of ``--repeat
 warm-up is kept (other load only ever adds time). Training = forward + loss + backward + Adam on a
 batch of ``--batch`` samples, per sample; inference = batch 1 without gradients, mean over
 ``--inference-samples``. Peak memory: the rise of the process's peak RSS (VmHWM, reset before the
-step) over its RSS before one training step, on CPU; ``max_memory_allocated`` on CUDA.
+step) over its RSS before one training step, on CPU; ``max_memory_allocated`` on CUDA; per
+sample and per node of the batch (a constant per node across presets is node-sized memory).
 
     .venv/bin/python benchmarks/bench_model.py [--logs 1] [--duration-s 40] [--repeats 3] [--threads N]
         [--device cpu|cuda] [--presets fast,paper]
@@ -205,8 +206,8 @@ def main() -> None:
         rows = scenarios.sample(n=args.batch + args.inference_samples, seed=0).sort(
             ["log", "anchor_timestamp_us"]).to_dicts()
         print("| preset | N / sample | E / sample | model | train ms / sample | bound ms | x bound | x GEMM floor "
-              "| infer ms / sample | bound ms | x bound | x GEMM floor | peak MB / train sample |")
-        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+              "| infer ms / sample | bound ms | x bound | x GEMM floor | peak MB / train sample | peak KB / node |")
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         for preset in args.presets.split(","):
             sampler = ScenarioSampler(scenes, PRESETS[preset])
             samples = [sampler.build(row) for row in rows]
@@ -235,11 +236,11 @@ def main() -> None:
                                                                      + 3 / rates_train.scatter_rows_per_s)
                     bound_one += layers * e_one * (2 / rates_one.gather_rows_per_s + 1 / rates_one.scatter_rows_per_s)
                 t_train, t_one = train_s[label] / args.batch, infer_s[label] / len(singles)
-                peak = peak_step_bytes(steps[label], device) / args.batch
+                peak = peak_step_bytes(steps[label], device)
                 print(f"| {preset} | {n_one:,.0f} | {e_one:,.0f} | {label} | {t_train * 1e3:.1f} | "
                       f"{bound_train * 1e3:.1f} | {t_train / bound_train:.2f} | {t_train / floor_train:.2f} | "
                       f"{t_one * 1e3:.2f} | {bound_one * 1e3:.2f} | {t_one / bound_one:.2f} | {t_one / floor_one:.2f} | "
-                      f"{peak / 2**20:.0f} |", flush=True)
+                      f"{peak / args.batch / 2**20:.0f} | {peak / n_train / 2**10:.0f} |", flush=True)
             fused, torch_form = "tofg-gat (fused)", "tofg-gat (torch, previous)"
             print(f"| {preset} | | | fused speed-up over the torch form | "
                   f"{train_s[torch_form] / train_s[fused]:.2f}x | | | | {infer_s[torch_form] / infer_s[fused]:.2f}x "
@@ -248,7 +249,7 @@ def main() -> None:
                   f"{rates_train.gather_rows_per_s / 1e6:.1f} M rows/s, scatter "
                   f"{rates_train.scatter_rows_per_s / 1e6:.1f} M rows/s (batch); {rates_one.gemm_flops_per_s / 1e9:.0f}, "
                   f"{rates_one.gather_rows_per_s / 1e6:.1f}, {rates_one.scatter_rows_per_s / 1e6:.1f} (one sample) "
-                  f"| | | | | | | | | |", flush=True)
+                  f"| | | | | | | | | | |", flush=True)
     print(f"\nload average at the end {os.getloadavg()[0]:.2f}")
 
 
