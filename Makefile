@@ -58,6 +58,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_mining.py
 	$(PY) benchmarks/bench_tofg.py
 	$(PY) benchmarks/bench_shards.py
+	$(PY) benchmarks/bench_model.py
 
 clean:
 	rm -rf $(VENV) $(DEMO) reproduce_out .pytest_cache
