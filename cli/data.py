@@ -107,7 +107,9 @@ def synth(
     report: bool = typer.Option(False, "--report", help="Print per-log statistics at the end."),
     plot: bool = typer.Option(False, "--plot", help="Write OUT/plots/<log>.png: the middle frame of each log on its map."),
 ) -> None:
-    """Write a synthetic nuPlan world: maps of all four cities and logs in nuPlan's exact format.
+    """Write a synthetic nuPlan world: maps and logs in nuPlan's exact format.
+
+    Maps of all four cities, and logs.
 
     Traffic is simulated (IDM car following, MOBIL lane changes of 3 to 5 s, signalised and
     all-way-stop intersections, cyclists, pedestrians, parked cars, work zones); the ego is one
@@ -152,7 +154,9 @@ def plot_cmd(
     at_s: float | None = typer.Option(None, "--at-s", help="Seconds into the log (default: the middle)."),
     radius_m: float = typer.Option(80.0, "--radius-m", help="Half width of the view around the ego."),
 ) -> None:
-    """Draw one frame of a log on its map: lanes, lights, crosswalks, every box, the ego's path."""
+    """Draw one frame of a log on its map (PNG).
+
+    Lanes, lights, crosswalks, every box, the ego's path."""
     from tofg_data.plots.log_frame import plot_log_frame
 
     try:
@@ -185,7 +189,9 @@ def render(
                               help="Edge types to draw: comma-separated succ_1..succ_4, pred_1..pred_4, left, right, "
                                    "interact, temporal; or all / none."),
 ) -> None:
-    """Build one scenario's TOFG and draw it: segments coloured by occupancy and flow, edges by type,
+    """Build one scenario's TOFG and draw it (PNG).
+
+    Segments coloured by occupancy and flow, edges by type,
     the ego's nodes in red, older frames fainter, the ego's future dashed."""
     import polars as pl
 
@@ -221,8 +227,9 @@ def ingest(
     keep_going: bool = typer.Option(True, "--keep-going/--fail-fast",
                                     help="After a bad log, go on with the others (default) or stop."),
 ) -> None:
-    """Turn nuPlan log DBs into hive-partitioned, zstd Parquet scenes (schema:
-    tofg_data/ingest/SCHEMA.md), plus each used map's lane graph once.
+    """Turn nuPlan log DBs into partitioned, zstd Parquet scenes and lane graphs.
+
+    Hive-partitioned (schema: tofg_data/ingest/SCHEMA.md), plus each used map's lane graph once.
 
     Incremental: logs already ingested from the same content and format version are skipped.
     Each log appears whole or not at all. A bad log is reported with file, table, row and
@@ -280,7 +287,9 @@ def mine(
     count: int | None = typer.Option(None, "--count", help="random: how many anchors in all (default: every one)."),
     seed: int = typer.Option(0, "--seed", help="random: seed."),
 ) -> None:
-    """Find scenario anchors with the 1.5 s history and 6 s future of TOFG_SPEC.md inside their log.
+    """Find scenario anchors whose history and future lie inside their log.
+
+    Each anchor has the 1.5 s history and 6 s future of TOFG_SPEC.md inside its log.
 
     Lane changes are mined from geometry (map matching with hysteresis; moves between
     neighbouring lanes), not read from tags: real nuPlan tags only 22 frames of mini as
@@ -322,7 +331,9 @@ def split(
                                          help="An earlier split file: its groups keep their split (stability)."),
     out: Path | None = typer.Option(None, "--out", help="Where to write (default: over SCENARIOS)."),
 ) -> None:
-    """Add a train/val/test column: whole logs per split by default, stratified by location and
+    """Add a train/val/test column to a scenario table, by whole logs.
+
+    Whole logs per split by default, stratified by location and
     kind, deterministic for a seed; with --previous, groups already assigned never move."""
     from tofg_data.split import SPLITS, SplitConfig, split_file
 
@@ -354,7 +365,9 @@ def stats(
     dbs: list[Path] = typer.Argument(..., help="Log DB files (.db) or folders of them."),
     maps: Path | None = typer.Option(None, "--maps", help="Maps root, to count intersections traversed."),
 ) -> None:
-    """Per-log statistics of nuPlan log DBs (real or synthetic): objects per frame, speeds,
+    """Per-log statistics of nuPlan log DBs, real or synthetic.
+
+    Objects per frame, speeds,
     lane changes per hour (synthetic ground truth), intersections, traffic-light states."""
     paths = []
     for p in dbs:
@@ -448,7 +461,9 @@ def verify(
     cache_max_gb: float = typer.Option(CACHE_MAX_GB, "--cache-max-gb",
                                        help="Largest shard downloaded (one at a time, to a temporary folder), in GB."),
 ) -> None:
-    """Check a shard set: the manifest, every shard's size, sha256 and structure, and that every
+    """Check a shard set: manifest, checksums, and every sample as training reads it.
+
+    The manifest, every shard's size, sha256 and structure, and that every
     sample decodes and holds a TOFG sample that training can use as it is (shapes, index ranges,
     finite values, size once materialised: at most $TOFG_MAX_SAMPLE_MB MiB, default 256). Names
     each shard (and sample) that is wrong; exit code 1 if any. A set that verify passes can be
@@ -474,7 +489,9 @@ def inspect_cmd(
     max_samples: int = typer.Option(2000, "--max-samples", min=1, help="Samples decoded per split for the statistics."),
     cache_max_gb: float = typer.Option(CACHE_MAX_GB, "--cache-max-gb", help=CACHE_MAX_HELP),
 ) -> None:
-    """What a shard set holds: samples per split and kind, nodes and edges per sample, bytes per
+    """What a shard set holds: samples, nodes, edges, bytes, config and sources.
+
+    Samples per split and kind, nodes and edges per sample, bytes per
     sample, the config and the sources it was built from. A local folder is read in place
     (nothing is written); a remote set is cached under ~/.cache/tofg/shards."""
     from tofg_data.build.inspection import inspect_shards

@@ -37,7 +37,7 @@ def main() -> None:
 
 @app.command()
 def device() -> None:
-    """Show the torch build, thread count and accelerators this machine offers for training."""
+    """Show the torch build, threads, edge kernel and accelerators here."""
     from tofg_model.device import describe_device
 
     for key, value in describe_device().items():
@@ -69,12 +69,14 @@ def train(
     cache_dir: Path | None = typer.Option(None, "--cache-dir", help=CACHE_DIR_HELP),
     cache_max_gb: float = typer.Option(CACHE_MAX_GB, "--cache-max-gb", help=CACHE_MAX_HELP),
 ) -> None:
-    """Train a model on TOFG shards, by the paper's protocol unless a --budget or flags say otherwise.
+    """Train a model on TOFG shards (the paper's protocol by default).
+
+    By the paper's protocol unless a --budget or flags say otherwise.
 
     Writes last.pt (every epoch), best.pt (lowest validation loss), metrics.jsonl and loss.png to
     --out, and evaluates best.pt on the test split at the end. Ctrl-C or SIGTERM: the step in
     progress finishes, last.pt is saved, and --resume continues exactly there. Multi-process:
-    torchrun --nproc_per_node N -m tofg_model.train with these options (gloo on CPU, nccl on CUDA).
+    torchrun --nproc_per_node N --no-python tofg-model train with these options (gloo on CPU, nccl on CUDA).
 
     Shards and checkpoints are untrusted input (README.md, Trust): a sample that would take more
     than $TOFG_MAX_SAMPLE_MB MiB (default 256) once materialised, and a model of more than 2^27
@@ -119,7 +121,9 @@ def evaluate(
     cache_dir: Path | None = typer.Option(None, "--cache-dir", help=CACHE_DIR_HELP),
     cache_max_gb: float = typer.Option(CACHE_MAX_GB, "--cache-max-gb", help=CACHE_MAX_HELP),
 ) -> None:
-    """Evaluate a checkpoint, or a reference predictor (--model), on a split: ADE, FDE (m), AHE,
+    """Evaluate a checkpoint or a reference predictor on a split.
+
+    A checkpoint, or a reference predictor (--model): ADE, FDE (m), AHE,
     FHE (rad), and minADE / minFDE over the proposals of a multi-mode model.
 
     A checkpoint's result is written to <checkpoint dir>/eval-<split>.json. Shards built with
@@ -171,9 +175,10 @@ def compare(
     cache_dir: Path | None = typer.Option(None, "--cache-dir", help=CACHE_DIR_HELP),
     cache_max_gb: float = typer.Option(CACHE_MAX_GB, "--cache-max-gb", help=CACHE_MAX_HELP),
 ) -> None:
-    """Train and evaluate every model on the same shards, seeds and budget, evaluate the reference
-    predictors (constant velocity, constant turn rate, stationary) on the same split, and write the
-    paper's tables: Table III (ADE, AHE, FDE, FHE with the spread over seeds, parameters, training
+    """Train and evaluate every model on the same shards, seeds and budget.
+
+    Also evaluates the reference predictors (constant velocity, constant turn rate, stationary) on
+    the same split, and writes the paper's tables: Table III (ADE, AHE, FDE, FHE with the spread over seeds, parameters, training
     time per epoch, inference time per sample, measured side by side), each model's margin over
     constant velocity and, on lane-change shards, Table I (LaneGCN's two orders); curves.png has
     every model's validation ADE per epoch."""
@@ -208,7 +213,9 @@ def reproduce(
     results: Path | None = typer.Option(None, "--results", help="Where RESULTS.md and its pictures go (default --out)."),
     workers: int = typer.Option(2, "--workers", help="Processes for synth, ingest and build."),
 ) -> None:
-    """The paper's Tables I and III end to end on a synthetic world: synth, ingest, mine lane changes,
+    """The paper's Tables I and III end to end on a synthetic world.
+
+    Synth, ingest, mine lane changes,
     split by log, build shards, compare every model and the reference predictors over several
     seeds, and write RESULTS.md (tables, margins over constant velocity, learning curves, the
     exact commands and their wall times). A rerun skips the stages that finished and resumes the

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 from typer.testing import CliRunner
 
 from cli.data import app as data_app
@@ -48,3 +49,12 @@ def test_model_device_reports_torch_and_the_edge_kernel():
     result = runner.invoke(model_app, ["device"])
     assert result.exit_code == 0 and "torch" in result.output
     assert "fused edge kernel" in result.output and "built" in result.output
+
+
+@pytest.mark.parametrize("cli_app", [data_app, model_app], ids=["tofg-data", "tofg-model"])
+def test_every_command_summary_is_one_short_line(cli_app):
+    """--help lists each command by its docstring's first paragraph: one line, so the panel never
+    breaks it mid-sentence."""
+    for command in cli_app.registered_commands:
+        summary = command.callback.__doc__.strip().split("\n\n")[0]
+        assert "\n" not in summary and len(summary) <= 80 and summary.endswith((".", ")")), summary

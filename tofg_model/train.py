@@ -13,7 +13,7 @@ A run folder ``runs/NAME`` holds:
   when the run ends;
 - ``eval-test.json``: ``best.pt`` on the test split, when the shard set has one.
 
-DDP: ``torchrun --nproc_per_node N -m tofg_model.train`` takes the options of ``tofg-model train``.
+DDP: ``torchrun --nproc_per_node N --no-python tofg-model train ...`` runs the command on N ranks.
 Each rank reads its own shards (``tofg_model.data``); ``--batch-size`` is per rank; every rank runs
 the same number of steps per epoch (the smallest over ranks); rank 0 writes all files.
 
@@ -27,7 +27,6 @@ from __future__ import annotations
 import json
 import math
 import signal
-import sys
 import threading
 import time
 from collections.abc import Mapping
@@ -404,9 +403,3 @@ def plot_curves(metrics: Path, png: Path) -> None:
         fig.savefig(tmp, format="png", dpi=100)
     plt.close(fig)
 
-
-if __name__ == "__main__":
-    # torchrun -m tofg_model.train ...: the options of `tofg-model train`, from one definition
-    from cli.model import app
-
-    app(["train", *sys.argv[1:]], prog_name="python -m tofg_model.train")

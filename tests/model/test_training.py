@@ -257,7 +257,8 @@ def test_torchrun_two_processes_interrupted_resumed_and_evaluated(shard_root, tm
     progress = load_checkpoint(run / "last.pt")["progress"]
     assert (progress["epoch"], progress["batches_done"], progress["world_size"]) == (1, 1, 2)
 
-    resumed = torchrun("-m", "tofg_model.train", *options, "--resume")
+    # as users run it: the tofg-model command on every rank
+    resumed = torchrun("--no-python", str(Path(sys.executable).with_name("tofg-model")), "train", *options, "--resume")
     assert resumed.returncode == 0, resumed.stdout + resumed.stderr
     lines = metrics_lines(run)
     assert [r["epoch"] for r in lines] == [1, 2]
