@@ -202,7 +202,12 @@ def compare(
         _error(exc)
         raise typer.Exit(2) from None
     console.print(report.markdown.read_text(encoding="utf-8"))
-    console.print(f"written: {report.markdown}, {report.json}, {report.picture}, {report.curves}")
+    written = [p for p in (report.markdown, report.json, report.picture, report.curves) if p is not None]
+    console.print("written: " + ", ".join(map(str, written)))
+    if report.picture is None:
+        from tofg_model.pictures import MISSING
+
+        console.print(f"compare.png, curves.png: {MISSING}")
 
 
 @app.command()

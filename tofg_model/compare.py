@@ -40,6 +40,7 @@ from tofg_model.checkpoint import load_checkpoint, model_from_checkpoint
 from tofg_model.data.batch import TofgBatch, collate
 from tofg_model.evaluate import UNITS, EvalResult, evaluate_checkpoint, evaluate_reference
 from tofg_model.metrics import BEST_MODE_METRICS
+from tofg_model.pictures import pyplot
 from tofg_model.models import MODELS, REFERENCES, build_model, count_parameters
 from tofg_model.train import TrainConfig, read_metrics, train
 
@@ -117,8 +118,8 @@ class CompareReport:
     kinds: dict[str, int]  # scenario kinds of the evaluated split
     markdown: Path
     json: Path
-    picture: Path
-    curves: Path
+    picture: Path | None  # None without matplotlib (tofg_model/pictures.py)
+    curves: Path | None
 
 
 def parse_models(text: str) -> tuple[str, ...]:
@@ -283,15 +284,6 @@ def _table(rows: tuple[ModelRow, ...]) -> list[str]:
     return head + body
 
 
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def _integer_ticks():
     from matplotlib.ticker import MaxNLocator
 
@@ -304,8 +296,10 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
-def _plot(rows: tuple[ModelRow, ...], path: Path) -> Path:
-    plt = _pyplot()
+def _plot(rows: tuple[ModelRow, ...], path: Path) -> Path | None:
+    plt = pyplot()
+    if plt is None:
+        return None
     fig, axes = plt.subplots(1, len(ERRORS), figsize=(4 * len(ERRORS), 3.6))
     colours = plt.get_cmap("tab10")(np.arange(len(rows)) % 10)
     for ax, key in zip(axes, ERRORS):
@@ -323,8 +317,10 @@ def _plot(rows: tuple[ModelRow, ...], path: Path) -> Path:
     return path
 
 
-def _plot_curves(rows: tuple[ModelRow, ...], path: Path) -> Path:
-    plt = _pyplot()
+def _plot_curves(rows: tuple[ModelRow, ...], path: Path) -> Path | None:
+    plt = pyplot()
+    if plt is None:
+        return None
     fig, ax = plt.subplots(figsize=(7.5, 4.5))
     colours = plt.get_cmap("tab10")
     learned = [v for r in rows if not r.reference for c in r.curves.values() for v in c]

@@ -51,6 +51,7 @@ from tofg_model.evaluate import EvalResult, evaluate_checkpoint, metrics_table, 
 from tofg_model.metrics import METRICS
 from tofg_model.models import MODELS
 from tofg_model.objective import TrainingObjective
+from tofg_model.pictures import MISSING, pyplot
 from tofg_model.schedule import SCHEDULES, learning_rate
 
 LAST, BEST, METRICS_FILE, PLOT = "last.pt", "best.pt", "metrics.jsonl", "loss.png"
@@ -209,8 +210,8 @@ def _train(shards: str | Path, out: Path, config: TrainConfig | None, resume: bo
                     raise TrainingInterrupted(out / LAST, epoch + 1, 0)
         has_test = config.test_split in shard_set.splits and shard_set.__len__(config.test_split) > 0
 
-    if dist.is_main:
-        plot_curves(out / METRICS_FILE, out / PLOT)
+    if dist.is_main and not plot_curves(out / METRICS_FILE, out / PLOT) and console is not None:
+        console.print(f"{PLOT}: {MISSING}")
     dist.barrier()  # rank 0 has written best.pt (the run folder is on a file system every rank sees)
     test = None
     if has_test and (out / BEST).exists():
@@ -377,12 +378,12 @@ def read_metrics(path: Path) -> list[dict[str, Any]]:
     return [json.loads(line) for line in path.read_text(encoding="utf-8").splitlines() if line.strip()]
 
 
-def plot_curves(metrics: Path, png: Path) -> None:
-    """``loss.png``: train and validation loss, and validation ADE / FDE, per epoch."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+def plot_curves(metrics: Path, png: Path) -> bool:
+    """``loss.png``: train and validation loss, and validation ADE / FDE, per epoch; False (and no
+    file) without matplotlib."""
+    plt = pyplot()
+    if plt is None:
+        return False
     from matplotlib.ticker import MaxNLocator
 
     records = read_metrics(metrics)
@@ -402,4 +403,5 @@ def plot_curves(metrics: Path, png: Path) -> None:
     with atomic_output(png) as tmp:
         fig.savefig(tmp, format="png", dpi=100)
     plt.close(fig)
+    return True
 
