@@ -517,3 +517,29 @@ def inspect_cmd(
     console.print(f"config {m.config_hash[:16]}: {escape(json.dumps(m.config, sort_keys=True))}")
     console.print(f"code version {m.code_version}, format version {m.format_version}; "
                   f"{len(m.sources.get('logs', {}))} source logs, scenarios {', '.join(m.sources.get('scenarios', {}))}")
+
+
+@app.command()
+def card(
+    shards: str = typer.Argument(..., help="Shard set: a folder or an fsspec URL."),
+    out: Path = typer.Option(None, "--out", help="Where to write the card (default: SHARDS/README.md, which makes "
+                             "the folder a dataset repository; required for a URL)."),
+    scenes: Path = typer.Option(None, "--scenes", help="The scenes folder the shards were built from: adds hours "
+                                "of driving, locations and, for a synthetic world, its generator, version and seed."),
+    name: str = typer.Option(None, "--name", help="The card's title (default: from the folder's name)."),
+    max_samples: int = typer.Option(2000, "--max-samples", min=1, help="Samples decoded per split for the statistics."),
+    cache_max_gb: float = typer.Option(CACHE_MAX_GB, "--cache-max-gb", help=CACHE_MAX_HELP),
+) -> None:
+    """Write a shard set's dataset card (Hugging Face layout) from its manifest and samples.
+
+    Provenance, TOFG config and hash, counts per split and kind, node and edge statistics, bytes
+    and checksums, versions, how to load it, licence, intended use and limitations. Publishing a
+    folder with its card: tofg_data/shards/README.md, "Publishing"."""
+    from tofg_data.build.card import dataset_card, write_card
+
+    if out is None and "://" in shards:
+        _error("--out is required for a shard set at a URL")
+        raise typer.Exit(2)
+    text = dataset_card(shards, scenes, name=name, max_samples=max_samples,
+                        cache_max_bytes=cache_max_bytes(console, cache_max_gb))
+    console.print(f"written: {write_card(Path(shards), text, out)}")

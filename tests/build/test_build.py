@@ -13,38 +13,17 @@ from pathlib import Path
 
 import numpy as np
 import polars as pl
-import pytest
 from typer.testing import CliRunner
 
 from cli.data import app
 from tofg_data.build.run import BuildConfig, build_shards
 from tofg_data.build.shard_job import BUILD_STATE
-from tofg_data.mining.mine import MineConfig, mine, write_scenarios
+from tofg_data.mining.mine import write_scenarios
 from tofg_data.shards.manifest import read_manifest
 from tofg_data.shards.shard_set import ShardSet
-from tofg_data.tofg.config import preset
 from tofg_data.tofg.factorised import materialise
 from tofg_data.tofg.sample import TENSORS, decode_provenance
-
-FAST = preset("fast")
-SHARD_MB = 0.05  # a few samples per shard: many shards from a small world
-
-
-@pytest.fixture(scope="module")
-def scenarios(exact_scenes, tmp_path_factory) -> Path:
-    """Random anchors every 2 s, splits dealt in turn (the build only reads the column)."""
-    table = mine(exact_scenes, MineConfig(kind="random", spacing_s=2.0, seed=0)).scenarios
-    table = table.with_columns(pl.Series("split", [("train", "train", "val", "test")[i % 4] for i in range(len(table))]))
-    path = tmp_path_factory.mktemp("scenarios") / "scenarios.parquet"
-    write_scenarios(table, path)
-    return path
-
-
-@pytest.fixture(scope="module")
-def built(exact_scenes, scenarios, tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("built") / "shards"
-    build_shards(exact_scenes, scenarios, out, BuildConfig(tofg=FAST, shard_size_mb=SHARD_MB))
-    return out
+from tests.build.conftest import FAST, SHARD_MB
 
 
 def shard_files(root: Path) -> dict[str, bytes]:

@@ -18,7 +18,7 @@ def test_identical_files_for_the_same_seed_any_worker_count(tmp_path):
     generate(tmp_path / "a", config, workers=1)
     generate(tmp_path / "b", config, workers=2)
     a, b = _digests(tmp_path / "a"), _digests(tmp_path / "b")
-    assert len(a) == 4 + 1 + 2 * 3  # 4 maps + index, 2 logs with 2 sidecars each
+    assert len(a) == 4 + 1 + 2 * 3 + 1  # 4 maps + index, 2 logs with 2 sidecars each, synth.json
     assert a == b
 
 

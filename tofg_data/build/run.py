@@ -13,7 +13,6 @@ import hashlib
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +29,7 @@ from tofg_data.tofg.errors import SampleError
 from tofg_data.tofg.factorised import factorise
 from tofg_data.tofg.scenario_samples import ScenarioSampler
 from tofg_data.tofg.static_cache import cached_static_map
+from tofg_data.version import code_version
 
 SIZE_PROBE = 8  # scenarios whose encoded size sets the samples per shard
 
@@ -62,13 +62,6 @@ class BuildSummary:
     @property
     def failures(self) -> int:
         return sum(len(s.failures) for s in self.shards)
-
-
-def code_version() -> str:
-    try:
-        return version("tofg")
-    except PackageNotFoundError:
-        return "unknown"
 
 
 def build_shards(scenes: Path, scenarios: Path, out: Path, config: BuildConfig = BuildConfig(),

@@ -20,6 +20,7 @@ from tofg_data.ingest.scene_tables import READ_STEPS, box_scene_tables, frame_sc
 from tofg_data.nuplan.errors import NuPlanFormatError
 from tofg_data.nuplan.log_db import LogDB, LogInfo
 from tofg_data.nuplan.map_reader import map_gpkg_path
+from tofg_data.synth.world_record import world_record_of
 
 OK, SKIPPED, FAILED = "ok", "skipped", "failed"
 WRITE_THREADS = 2
@@ -151,7 +152,7 @@ def ingest_log(job: LogJob) -> LogOutcome:
         rows = {name: t.num_rows for name, t in tables.items()}
         layout.publish_log(job.out, staged, info.map_version, log, {
             "log": log, "location": info.map_version, "format_version": S.INGEST_FORMAT_VERSION,
-            "fingerprint": fp.to_json(), "rows": rows,
+            "fingerprint": fp.to_json(), "rows": rows, "synthetic": world_record_of(job.db_path),
         })
         _report(job, STEPS, "published")
         return LogOutcome(log, str(job.db_path), OK, info.map_version, rows, time.perf_counter() - t0, _peak_rss_mb())

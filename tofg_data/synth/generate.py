@@ -34,6 +34,7 @@ from tofg_data.synth.objects import ObjectsConfig
 from tofg_data.synth.recorder import LogSpec, simulate_log
 from tofg_data.synth.signals import build_signal_plan
 from tofg_data.synth.traffic import TrafficConfig
+from tofg_data.synth.world_record import write_world_record
 
 # vehicles per km of lane; "busy" reaches a hundred-plus objects per frame near the ego
 DENSITIES = {"sparse": 8.0, "default": 16.0, "busy": 28.0}
@@ -115,7 +116,7 @@ def _make_log(args: tuple[SynthConfig, LogSpec, Path, object | None]) -> LogStat
 def generate(out: Path, config: SynthConfig, workers: int = 1,
              on_log_done: Callable[[LogStats], None] | None = None,
              on_progress: ProgressCallback | None = None) -> list[LogStats]:
-    """Write maps for all four locations and ``config.logs`` logs under ``out``;
+    """Write maps for all four locations, ``config.logs`` logs and ``synth.json`` under ``out``;
     ``on_progress(log, done, total, stage)`` follows each log as it is simulated."""
     out = Path(out)
     write_maps_root(out / MAPS_DIR, {loc.map_name: city_layers(city_of(config, loc)) for loc in LOCATIONS})
@@ -128,4 +129,5 @@ def generate(out: Path, config: SynthConfig, workers: int = 1,
             stats.append(s)
             if on_log_done:
                 on_log_done(s)
+    write_world_record(out, config)
     return sorted(stats, key=lambda s: [j[1].log_name for j in jobs].index(s.log_name))
