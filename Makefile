@@ -4,6 +4,8 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 DEMO := demo_out
+# runs a demo stage and logs its command line for demo_out/REPORT.md
+LOG := sh scripts/logged.sh $(DEMO)/COMMANDS.txt
 
 .PHONY: demo test bench reproduce clean
 
@@ -16,30 +18,35 @@ $(STAMP): pyproject.toml
 
 demo: $(STAMP)
 	rm -rf $(DEMO)
-	$(VENV)/bin/tofg-data synth $(DEMO)/nuplan --logs 10 --duration-s 60 --seed 0 --workers 2 \
+	mkdir -p $(DEMO)
+	$(LOG) $(VENV)/bin/tofg-data synth $(DEMO)/nuplan --logs 10 --duration-s 60 --seed 0 --workers 2 \
 		--location us-nv-las-vegas-strip --location sg-one-north --report --plot
-	$(VENV)/bin/tofg-data ingest $(DEMO)/nuplan/nuplan-v1.1/splits/mini --maps $(DEMO)/nuplan/maps \
+	$(LOG) $(VENV)/bin/tofg-data ingest $(DEMO)/nuplan/nuplan-v1.1/splits/mini --maps $(DEMO)/nuplan/maps \
 		--out $(DEMO)/scenes --workers 2
-	$(VENV)/bin/tofg-data mine $(DEMO)/scenes --kind lane-change --out $(DEMO)/lane_changes.parquet
-	$(VENV)/bin/tofg-data mine $(DEMO)/scenes --kind random --out $(DEMO)/random.parquet
-	$(VENV)/bin/tofg-data split $(DEMO)/lane_changes.parquet --ratios 0.7,0.15,0.15 --seed 0
-	$(VENV)/bin/tofg-data split $(DEMO)/random.parquet --ratios 0.7,0.15,0.15 --seed 0
-	$(VENV)/bin/tofg-data build $(DEMO)/scenes $(DEMO)/lane_changes.parquet --out $(DEMO)/shards --preset fast --workers 2
-	$(VENV)/bin/tofg-data verify $(DEMO)/shards
-	$(VENV)/bin/tofg-data inspect $(DEMO)/shards
-	$(VENV)/bin/tofg-data render --scenes $(DEMO)/scenes --scenarios $(DEMO)/lane_changes.parquet --scenario 0 \
-		--preset fast --out $(DEMO)/sample.png
+	$(LOG) $(VENV)/bin/tofg-data mine $(DEMO)/scenes --kind lane-change --out $(DEMO)/lane_changes.parquet
+	$(LOG) $(VENV)/bin/tofg-data mine $(DEMO)/scenes --kind random --out $(DEMO)/random.parquet
+	$(LOG) $(VENV)/bin/tofg-data split $(DEMO)/lane_changes.parquet --ratios 0.7,0.15,0.15 --seed 0
+	$(LOG) $(VENV)/bin/tofg-data split $(DEMO)/random.parquet --ratios 0.7,0.15,0.15 --seed 0
+	$(LOG) $(VENV)/bin/tofg-data build $(DEMO)/scenes $(DEMO)/lane_changes.parquet --out $(DEMO)/shards \
+		--preset fast --workers 2
+	$(LOG) $(VENV)/bin/tofg-data verify $(DEMO)/shards
+	$(LOG) $(VENV)/bin/tofg-data inspect $(DEMO)/shards
+	$(LOG) $(VENV)/bin/tofg-data render --scenes $(DEMO)/scenes --scenarios $(DEMO)/lane_changes.parquet \
+		--scenario 0 --preset fast --out $(DEMO)/sample.png
 	# a brief TOFG-GAT run (the smoke budget, 2 epochs of batch 8; the paper protocol is the default) on shards of the
 	# random anchors, which fill all three splits (the few lane changes of ten minutes of driving do not), and the
-	# constant-velocity floor beside it
-	$(VENV)/bin/tofg-data build $(DEMO)/scenes $(DEMO)/random.parquet --out $(DEMO)/shards_random --preset fast \
-		--workers 2
-	$(VENV)/bin/tofg-model train --shards $(DEMO)/shards_random --model tofg-gat --out $(DEMO)/runs/fast \
-		--budget smoke --epochs 2 --batch-size 8 --cache-dir $(DEMO)/cache
-	$(VENV)/bin/tofg-model evaluate --shards $(DEMO)/shards_random --checkpoint $(DEMO)/runs/fast/best.pt \
-		--split test --cache-dir $(DEMO)/cache
-	$(VENV)/bin/tofg-model evaluate --shards $(DEMO)/shards_random --model constant-velocity --split test \
-		--cache-dir $(DEMO)/cache
+	# constant-velocity floor beside it; then every model for one epoch, side by side
+	$(LOG) $(VENV)/bin/tofg-data build $(DEMO)/scenes $(DEMO)/random.parquet --out $(DEMO)/shards_random \
+		--preset fast --workers 2
+	$(LOG) $(VENV)/bin/tofg-data card $(DEMO)/shards_random --scenes $(DEMO)/scenes --name "TOFG demo shards"
+	$(LOG) $(VENV)/bin/tofg-model train --shards $(DEMO)/shards_random --model tofg-gat --out $(DEMO)/runs/fast \
+		--budget smoke --epochs 2 --batch-size 8
+	$(LOG) $(VENV)/bin/tofg-model evaluate --shards $(DEMO)/shards_random --checkpoint $(DEMO)/runs/fast/best.pt \
+		--split test
+	$(LOG) $(VENV)/bin/tofg-model evaluate --shards $(DEMO)/shards_random --model constant-velocity --split test
+	$(LOG) $(VENV)/bin/tofg-model compare --shards $(DEMO)/shards_random --models paper --budget smoke \
+		--out $(DEMO)/compare
+	$(VENV)/bin/tofg-model report $(DEMO)
 
 # the paper's Tables I and III end to end on a synthetic world (tofg_model/reproduce.py); BUDGET=cpu|paper|smoke.
 # Resumes when run again; RESULTS.md and its pictures land in results/<budget>/

@@ -242,3 +242,15 @@ def reproduce(
 
 if __name__ == "__main__":
     app()
+
+
+@app.command()
+def report(
+    folder: Path = typer.Argument(..., exists=True, file_okay=False, help="A run folder, e.g. demo_out."),
+) -> None:
+    """Write FOLDER/REPORT.md: every picture and table in it, and the commands that made them.
+
+    The commands come from FOLDER/COMMANDS.txt (make demo logs each stage there)."""
+    from tofg_model.report import write_report
+
+    console.print(f"written: {write_report(folder)}")
