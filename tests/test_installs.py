@@ -1,5 +1,5 @@
 """The two installs of one pyproject.toml, each run with the other side's packages gone: the data
-side (``tofg[data]``) runs synth -> ingest -> mine -> split -> build -> verify -> inspect without torch,
+side (``tofg[data]``) runs synth -> ingest -> mine -> split -> build -> verify -> inspect -> card without torch,
 and the model side (``tofg[model]``) trains and evaluates on the shards it built without pyarrow,
 polars, shapely, pyproj, ADBC or matplotlib.
 
@@ -83,10 +83,11 @@ def test_data_side_builds_without_torch_and_model_side_trains_without_the_etl(tm
         ("build", str(scenes), str(table), "--out", str(shards), "--preset", "fast"),
         ("verify", str(shards)),
         ("inspect", str(shards)),
+        ("card", str(shards), "--scenes", str(scenes)),
     ]
     for args in data:
         run_cli(*no_torch, "data", *args)
-    assert json.loads((shards / "manifest.json").read_text())["shards"]
+    assert json.loads((shards / "manifest.json").read_text())["shards"] and (shards / "README.md").exists()
 
     no_etl = environment_without(tmp_path, "data")
     run = tmp_path / "run"
