@@ -64,7 +64,9 @@ def write_report(folder: Path) -> Path:
     for table in TABLES:
         path = folder / table
         if path.exists():
-            lines += [f"## `{table}`", "", path.read_text(encoding="utf-8").strip(), ""]
+            # its headings one level down, under this page's own
+            body = [f"#{line}" if line.startswith("#") else line for line in path.read_text(encoding="utf-8").splitlines()]
+            lines += [f"## `{table}`", "", *body, ""]
     if missing:
         lines += ["## Not made by this run", "", *(f"- {caption}" for caption in missing), ""]
     commands = _commands(folder)

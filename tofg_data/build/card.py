@@ -17,7 +17,7 @@ import numpy as np
 from tofg_data.atomic_files import write_text_atomic
 from tofg_data.build.inspection import InspectReport, SplitStats, inspect_shards
 from tofg_data.ingest.layout import read_marker, require_scenes
-from tofg_data.shards.manifest import FORMAT_NAME, MANIFEST_NAME
+from tofg_data.shards.manifest import FORMAT_NAME, MANIFEST_NAME, Manifest
 from tofg_data.shards.shard_set import DEFAULT_CACHE_MAX_BYTES
 from tofg_data.version import code_version
 
@@ -148,7 +148,7 @@ def _yaml(value: Any, indent: int = 0) -> list[str]:
     return out
 
 
-def _provenance(manifest, logs: list[str], sources: dict[str, LogSource], worlds: set[str], synthetic: bool,
+def _provenance(manifest: Manifest, logs: list[str], sources: dict[str, LogSource], worlds: set[str], synthetic: bool,
                 with_scenes: bool) -> list[str]:
     lines = ["## Provenance", ""]
     if not with_scenes:
@@ -179,7 +179,7 @@ def _provenance(manifest, logs: list[str], sources: dict[str, LogSource], worlds
     return lines + [""]
 
 
-def _config(manifest) -> list[str]:
+def _config(manifest: Manifest) -> list[str]:
     return ["## TOFG config", "", f"Hash `{manifest.config_hash}` (sha256 of the canonical JSON below; evaluation "
             "refuses a checkpoint trained on another).", "", "```json",
             json.dumps(manifest.config, indent=1, sort_keys=True), "```", ""]
@@ -204,14 +204,14 @@ def _stat_rows(s: SplitStats) -> list[str]:
     return [f"| {s.split} | nodes | {_spread(s.node_counts)} |", f"| {s.split} | edges | {_spread(s.edge_counts)} |"]
 
 
-def _files(manifest) -> list[str]:
+def _files(manifest: Manifest) -> list[str]:
     lines = ["## Files", "", f"`{MANIFEST_NAME}` lists every shard with its size and sha256:", "",
              "| file | split | samples | bytes | sha256 |", "|---|---|---|---|---|"]
     lines += [f"| {e.file} | {e.split} | {e.samples:,} | {e.bytes:,} | `{e.sha256}` |" for e in manifest.shards]
     return lines + [""]
 
 
-def _limitations(synthetic: bool, manifest) -> list[str]:
+def _limitations(synthetic: bool, manifest: Manifest) -> list[str]:
     out = ["- A sample is checked to be well formed, not to be true: labels are what the source logs say.",
            f"- {len(manifest.failures)} scenarios could not be built and are listed in the manifest, not silently "
            "dropped."]
