@@ -530,9 +530,10 @@ def card(
     max_samples: int = typer.Option(2000, "--max-samples", min=1, help="Samples decoded per split for the statistics."),
     cache_max_gb: float = typer.Option(CACHE_MAX_GB, "--cache-max-gb", help=CACHE_MAX_HELP),
 ) -> None:
-    """Write a shard set's dataset card (Hugging Face layout) from its manifest and samples.
+    """Write a shard set's dataset card (Hugging Face layout).
 
-    Provenance, TOFG config and hash, counts per split and kind, node and edge statistics, bytes
+    From its manifest and samples: provenance, TOFG config and hash, counts per split and kind,
+    node and edge statistics, bytes
     and checksums, versions, how to load it, licence, intended use and limitations. Publishing a
     folder with its card: tofg_data/shards/README.md, "Publishing"."""
     from tofg_data.build.card import dataset_card, write_card

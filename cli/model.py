@@ -248,7 +248,7 @@ if __name__ == "__main__":
 def report(
     folder: Path = typer.Argument(..., exists=True, file_okay=False, help="A run folder, e.g. demo_out."),
 ) -> None:
-    """Write FOLDER/REPORT.md: every picture and table in it, and the commands that made them.
+    """Write FOLDER/REPORT.md: its pictures, tables and the commands that made them.
 
     The commands come from FOLDER/COMMANDS.txt (make demo logs each stage there)."""
     from tofg_model.report import write_report
