@@ -533,9 +533,8 @@ def card(
     """Write a shard set's dataset card (Hugging Face layout).
 
     From its manifest and samples: provenance, TOFG config and hash, counts per split and kind,
-    node and edge statistics, bytes
-    and checksums, versions, how to load it, licence, intended use and limitations. Publishing a
-    folder with its card: tofg_data/shards/README.md, "Publishing"."""
+    node and edge statistics, bytes and checksums, versions, how to load it, licence, intended use
+    and limitations. Publishing a folder with its card: tofg_data/shards/README.md, section 5a."""
     from tofg_data.build.card import dataset_card, write_card
 
     if out is None and "://" in shards:
