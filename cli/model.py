@@ -123,8 +123,8 @@ def evaluate(
 ) -> None:
     """Evaluate a checkpoint or a reference predictor on a split.
 
-    A checkpoint, or a reference predictor (--model): ADE, FDE (m), AHE,
-    FHE (rad), and minADE / minFDE over the proposals of a multi-mode model.
+    A checkpoint, or a reference predictor (--model): ADE, FDE (m), AHE, FHE (rad), and minADE /
+    minFDE over the proposals of a multi-mode model.
 
     A checkpoint's result is written to <checkpoint dir>/eval-<split>.json. Shards built with
     another TOFG config than the checkpoint's model was trained on are refused, naming the
@@ -178,10 +178,10 @@ def compare(
     """Train and evaluate every model on the same shards, seeds and budget.
 
     Also evaluates the reference predictors (constant velocity, constant turn rate, stationary) on
-    the same split, and writes the paper's tables: Table III (ADE, AHE, FDE, FHE with the spread over seeds, parameters, training
-    time per epoch, inference time per sample, measured side by side), each model's margin over
-    constant velocity and, on lane-change shards, Table I (LaneGCN's two orders); curves.png has
-    every model's validation ADE per epoch."""
+    the same split, and writes the paper's tables: Table III (ADE, AHE, FDE, FHE with the spread
+    over seeds, parameters, training time per epoch, inference time per sample, measured side by
+    side), each model's margin over constant velocity and, on lane-change shards, Table I
+    (LaneGCN's two orders); curves.png has every model's validation ADE per epoch."""
     from tofg_model.budget import budget as named_budget
     from tofg_model.compare import CompareConfig, compare as run_compare, parse_models
     from tofg_model.train import TrainingInterrupted
@@ -220,10 +220,9 @@ def reproduce(
 ) -> None:
     """The paper's Tables I and III end to end on a synthetic world.
 
-    Synth, ingest, mine lane changes,
-    split by log, build shards, compare every model and the reference predictors over several
-    seeds, and write RESULTS.md (tables, margins over constant velocity, learning curves, the
-    exact commands and their wall times). A rerun skips the stages that finished and resumes the
+    Synth, ingest, mine lane changes, split by log, build shards, compare every model and the
+    reference predictors over several seeds, and write RESULTS.md (tables, margins over constant
+    velocity, learning curves, the exact commands and their wall times). A rerun skips the stages that finished and resumes the
     one that did not."""
     import subprocess
 
@@ -240,10 +239,6 @@ def reproduce(
     console.print(f"written: {path}")
 
 
-if __name__ == "__main__":
-    app()
-
-
 @app.command()
 def report(
     folder: Path = typer.Argument(..., exists=True, file_okay=False, help="A run folder, e.g. demo_out."),
@@ -254,3 +249,7 @@ def report(
     from tofg_model.report import write_report
 
     console.print(f"written: {write_report(folder)}")
+
+
+if __name__ == "__main__":
+    app()
