@@ -9,7 +9,6 @@ from __future__ import annotations
 import json
 from typing import Any
 
-import click
 import typer
 from rich.console import Console
 from rich.markup import escape
@@ -65,7 +64,7 @@ def error_boundary(console: Console) -> type[TyperGroup]:
     line, with exit code 1."""
 
     class ErrorBoundary(TyperGroup):
-        def invoke(self, ctx: click.Context) -> Any:
+        def invoke(self, ctx: typer.Context) -> Any:
             try:
                 return super().invoke(ctx)
             except NAMED_ERRORS as exc:

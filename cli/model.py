@@ -207,7 +207,7 @@ def compare(
     if report.picture is None:
         from tofg_model.pictures import MISSING
 
-        console.print(f"compare.png, curves.png: {MISSING}")
+        console.print(f"compare.png, curves.png: {MISSING}", markup=False)
 
 
 @app.command()

@@ -94,7 +94,7 @@ def test_data_side_builds_without_torch_and_model_side_trains_without_the_etl(tm
     trained = run_cli(*no_etl, "model", "train", "--shards", str(shards), "--out", str(run), "--epochs", "1",
                       "--batch-size", "4", "--model-config", json.dumps(TINY), "--device", "cpu")
     assert (run / "best.pt").exists() and (run / "metrics.jsonl").exists()
-    assert not (run / "loss.png").exists() and "matplotlib is not installed" in trained.stdout
+    assert not (run / "loss.png").exists() and "matplotlib is not installed (pip install 'tofg[plots]')" in trained.stdout
     evaluated = run_cli(*no_etl, "model", "evaluate", "--shards", str(shards), "--checkpoint", str(run / "best.pt"),
                         "--split", "val")
     assert "ADE" in evaluated.stdout

@@ -211,7 +211,7 @@ def _train(shards: str | Path, out: Path, config: TrainConfig | None, resume: bo
         has_test = config.test_split in shard_set.splits and shard_set.__len__(config.test_split) > 0
 
     if dist.is_main and not plot_curves(out / METRICS_FILE, out / PLOT) and console is not None:
-        console.print(f"{PLOT}: {MISSING}")
+        console.print(f"{PLOT}: {MISSING}", markup=False)  # [plots] is text, not a style
     dist.barrier()  # rank 0 has written best.pt (the run folder is on a file system every rank sees)
     test = None
     if has_test and (out / BEST).exists():
