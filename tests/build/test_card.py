@@ -69,6 +69,7 @@ def test_card_holds_every_field_with_the_manifests_values(built, exact_scenes, t
 def test_card_without_scenes_says_what_it_cannot_state_and_assumes_nuplans_terms(built):
     card = dataset_card(built)
     assert "hours of driving and whether the logs are real or synthetic are not stated here" in card
+    assert "- locations (of the samples read): sg-one-north, us-nv-las-vegas-strip" in card
     assert 'license_name: "nuplan-terms-of-use"' in front_matter(card) and "nuPlan's terms of use apply" in card
 
 

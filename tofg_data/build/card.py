@@ -108,7 +108,8 @@ def dataset_card(location: str | Path, scenes: Path | None = None, *, name: str 
              f"{sum(s.shards for s in report.splits)} zstd shards of the `tofg-shards` format, version "
              f"{manifest.format_version}: the input of TOFG-GAT and its baselines. Made by `tofg-data build`; this "
              "card by `tofg-data card`.", ""]
-    lines += _provenance(manifest, logs, sources, worlds, synthetic, scenes is not None)
+    sampled_locations = sorted({loc for s in report.splits for loc in s.locations})
+    lines += _provenance(manifest, logs, sources, worlds, synthetic, scenes is not None, sampled_locations)
     lines += _config(manifest)
     lines += _contents(report)
     lines += _files(manifest)
@@ -149,12 +150,12 @@ def _yaml(value: Any, indent: int = 0) -> list[str]:
 
 
 def _provenance(manifest: Manifest, logs: list[str], sources: dict[str, LogSource], worlds: set[str], synthetic: bool,
-                with_scenes: bool) -> list[str]:
+                with_scenes: bool, sampled_locations: list[str]) -> list[str]:
     lines = ["## Provenance", ""]
     if not with_scenes:
-        lines.append("Built from the source logs below (sha256 of each DB as ingested). No scenes folder was given "
-                     "to `tofg-data card`, so hours of driving and whether the logs are real or synthetic are not "
-                     "stated here.")
+        lines += ["Built from the source logs below (sha256 of each DB as ingested). No scenes folder was given "
+                  "to `tofg-data card`, so hours of driving and whether the logs are real or synthetic are not "
+                  "stated here.", "", f"- locations (of the samples read): {', '.join(sampled_locations)}"]
     else:
         hours = sum(s.duration_s for s in sources.values()) / 3600
         locations = sorted({s.location for s in sources.values()})

@@ -30,7 +30,6 @@ class SplitStats:
     edge_types: dict[str, float]  # mean count per sample
     node_counts: np.ndarray  # per scanned sample: nodes of all frames
     edge_counts: np.ndarray  # per scanned sample
-    logs: dict[str, int]  # scanned samples per source log
     locations: dict[str, int]  # scanned samples per location
 
 
@@ -55,7 +54,6 @@ def inspect_shards(location: str | Path, max_samples: int = 2000, cache_dir: Pat
         total = sum(s.samples for s in shards)
         step = max(1, -(-total // max_samples))
         kinds: Counter[str] = Counter()
-        logs: Counter[str] = Counter()
         locations: Counter[str] = Counter()
         nodes, all_nodes, edges, types = [], [], [], Counter()
         for index in range(0, total, step):
@@ -63,7 +61,6 @@ def inspect_shards(location: str | Path, max_samples: int = 2000, cache_dir: Pat
             frames = sample["agent_valid"].shape[1]
             provenance = decode_provenance(sample["provenance"])
             kinds[provenance.get("kind", "")] += 1
-            logs[str(provenance.get("log", ""))] += 1
             locations[str(provenance.get("location", ""))] += 1
             nodes.append(len(sample["node_features"]) // frames)
             all_nodes.append(len(sample["node_features"]))
@@ -76,8 +73,7 @@ def inspect_shards(location: str | Path, max_samples: int = 2000, cache_dir: Pat
             nodes_per_frame=_summary(nodes), edges=_summary(edges),
             edge_types={EdgeType(int(t)).name.lower(): types[t] / scanned for t in sorted(types)} if scanned else {},
             node_counts=np.array(all_nodes, dtype=np.int64),
-            edge_counts=np.array(edges, dtype=np.int64), logs=dict(sorted(logs.items())),
-            locations=dict(sorted(locations.items())),
+            edge_counts=np.array(edges, dtype=np.int64), locations=dict(sorted(locations.items())),
         ))
     shard_set.close()
     return InspectReport(shard_set.location, manifest, tuple(stats))
