@@ -16,7 +16,7 @@ import numpy as np
 
 from tofg_data.atomic_files import write_text_atomic
 from tofg_data.build.inspection import InspectReport, SplitStats, inspect_shards
-from tofg_data.ingest.layout import read_marker, require_scenes
+from tofg_data.ingest.layout import partition, read_marker, require_scenes
 from tofg_data.shards.manifest import FORMAT_NAME, MANIFEST_NAME, Manifest
 from tofg_data.shards.shard_set import DEFAULT_CACHE_MAX_BYTES
 from tofg_data.version import code_version
@@ -39,21 +39,19 @@ class LogSource:
 
 def read_log_sources(scenes: Path, logs: list[str]) -> dict[str, LogSource]:
     """Location, duration and generator record of each of ``logs`` in an ingested ``scenes`` folder
-    (a log it does not hold is left out)."""
+    (a log it does not hold is left out): the location and record from the log's ingest marker, the
+    duration from its row of the ``logs`` table."""
     import polars as pl
 
     require_scenes(scenes)
-    files = sorted((scenes / "logs").rglob("*.parquet"))
-    table = pl.concat([pl.read_parquet(f, columns=["log_name", "duration_s", "map_name"]) for f in files])
-    durations = dict(zip(table["log_name"].to_list(), table["duration_s"].to_list()))
-    locations = dict(zip(table["log_name"].to_list(), table["map_name"].to_list()))
     out = {}
     for log in logs:
         marker = read_marker(scenes, log)
-        if marker is None or log not in durations:
+        if marker is None:
             continue
-        out[log] = LogSource(str(locations[log]), float(durations[log]), marker.get("synthetic"),
-                             "synthetic" in marker)
+        row = partition(scenes, "logs", marker["location"], log) / "part-0.parquet"
+        duration_s = pl.read_parquet(row, columns=["duration_s"])["duration_s"].sum()
+        out[log] = LogSource(str(marker["location"]), float(duration_s), marker.get("synthetic"), "synthetic" in marker)
     return out
 
 
