@@ -217,8 +217,7 @@ class TofgGraphLayer(nn.Module):
             # in place: LayerNorm's backward needs its input, not its output
             phi = self.norm(_pre_activation(a, c, table, src, dst, edge_type)).relu_()
             summed = torch.zeros_like(a).scatter_add(0, dst[:, None].expand_as(phi), phi)
-        in_degree = torch.bincount(dst, minlength=h.shape[0]).to(h.dtype)
-        return h + F.linear(summed, self.w2.weight) + in_degree[:, None] * self.w2.bias
+        return self._residual(h, summed, torch.bincount(dst, minlength=h.shape[0]))
 
     def forward_fused(self, h: Tensor, groups: EdgeGroups) -> Tensor:
         """The optimised form with its per-edge part in the fused kernel: one (N, 2D) product gives both
@@ -232,5 +231,8 @@ class TofgGraphLayer(nn.Module):
             summed = _FusedEdgePhiSum.apply(ac, table, self.norm.weight, self.norm.bias, groups, self.norm.eps)
         else:  # inference: nothing kept for a backward
             summed = edge_kernel.phi_sum_forward(ac, table, groups, self.norm.weight, self.norm.bias, self.norm.eps)
-        in_degree = groups.in_degree().to(h.dtype)
-        return h + F.linear(summed, self.w2.weight) + in_degree[:, None] * self.w2.bias
+        return self._residual(h, summed, groups.in_degree())
+
+    def _residual(self, h: Tensor, summed: Tensor, in_degree: Tensor) -> Tensor:
+        """``h + (sum_j phi) W2``, W2's bias once per incoming edge (it sits inside the sum)."""
+        return h + F.linear(summed, self.w2.weight) + in_degree.to(h.dtype)[:, None] * self.w2.bias
