@@ -24,6 +24,12 @@ class SceneMap:
     centerline: np.ndarray  # shapely LineStrings, UTM
     polygon: np.ndarray
     width_m: np.ndarray
+    # NaN where the map has none; last and optional so hand-built maps that predate it still construct
+    speed_limit_mps: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.speed_limit_mps is None:
+            object.__setattr__(self, "speed_limit_mps", np.full(len(self.id), np.nan))
 
     @cached_property
     def tree(self) -> shapely.STRtree:
@@ -50,4 +56,5 @@ class SceneMap:
             centerline=shapely.from_wkb(df["centerline_wkb"].to_numpy()),
             polygon=shapely.from_wkb(df["polygon_wkb"].to_numpy()),
             width_m=df["width_m"].to_numpy(),
+            speed_limit_mps=df["speed_limit_mps"].to_numpy().astype(np.float64),
         )
