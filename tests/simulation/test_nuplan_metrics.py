@@ -1,0 +1,181 @@
+"""The nuPlan closed-loop metrics on hand-built drives with known answers."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from tests.simulation.worlds import STEPS, agents, drivable_area, ego_drive, merge, moving_vehicle, road
+from tofg_model.simulation.nuplan_metrics import NuplanMetricsConfig, nuplan_metrics, scenario_score
+from tofg_model.simulation.nuplan_metrics.boxes import ego_corners
+from tofg_model.simulation.nuplan_metrics.collisions import CollisionType, no_ego_at_fault_collisions
+from tofg_model.simulation.nuplan_metrics.comfort import ego_is_comfortable
+from tofg_model.simulation.nuplan_metrics.drivable_area import drivable_area_compliance
+from tofg_model.simulation.nuplan_metrics.driving_direction import driving_direction_compliance
+from tofg_model.simulation.nuplan_metrics.lanes import in_one_lane, route_rows
+from tofg_model.simulation.nuplan_metrics.progress import ego_progress_along_expert_route
+from tofg_model.simulation.nuplan_metrics.speed_limit import speed_limit_compliance
+from tofg_model.simulation.nuplan_metrics.time_to_collision import time_to_collision_within_bound
+
+NONE = agents([])
+EXPERT = ego_drive(lambda t: 5.0 + 8.0 * t)  # 8 m/s along lane 0 into its successor: 160 m
+
+
+def _one_lane(ego):
+    return in_one_lane(road(), ego_corners(ego.center_xy(), ego.yaw))
+
+
+def _collisions(ego, boxes):
+    return no_ego_at_fault_collisions(ego, agents(boxes), _one_lane(ego))
+
+
+def test_the_expert_replayed_scores_one():
+    result = nuplan_metrics(EXPERT, NONE, EXPERT, road(), drivable_area())
+    assert result.score == 1.0
+    assert len(result.no_ego_at_fault_collisions.step) == 0
+    assert result.drivable_area_compliance.score == 1.0
+    assert result.driving_direction_compliance.score == 1.0
+    progress = result.ego_progress_along_expert_route
+    assert progress.score == 1.0 and progress.ego_progress_m == pytest.approx(160.0)
+    assert progress.expert_progress_m == pytest.approx(160.0)
+    assert result.ego_is_making_progress.score == 1.0
+    assert result.ego_is_comfortable.score == 1.0
+    assert result.speed_limit_compliance.score == 1.0
+    assert result.time_to_collision_within_bound.score == 1.0
+    json.dumps(result.to_dict())
+
+
+def test_progress_across_roadblocks_and_half_the_expert():
+    ego = ego_drive(lambda t: 5.0 + np.minimum(8.0 * t, 80.0))
+    progress = ego_progress_along_expert_route(ego, EXPERT, road())
+    assert progress.ego_progress_m == pytest.approx(80.0)
+    assert progress.score == pytest.approx(0.5)
+    beyond = ego_drive(lambda t: 5.0 + 8.0 * t, y=3.5)  # the neighbour lane is the same roadblocks
+    assert ego_progress_along_expert_route(beyond, EXPERT, road()).ego_progress_m == pytest.approx(160.0)
+    backwards = ego_drive(lambda t: 100.0 - 0.1 * t)
+    assert ego_progress_along_expert_route(backwards, EXPERT, road()).score == 0.0
+
+
+def test_rear_end_into_a_stopped_vehicle_is_at_fault():
+    ego = ego_drive(lambda t: 5.0 + 10.0 * t)
+    collisions = _collisions(ego, moving_vehicle(7, 60.0, 0.0, 0.0, range(STEPS)))
+    assert collisions.track.tolist() == [7]  # once, though the boxes overlap for many steps
+    assert collisions.kind.tolist() == [CollisionType.STOPPED_TRACK]
+    assert collisions.at_fault.tolist() == [True]
+    assert collisions.energy_mps.tolist() == pytest.approx([5.0])  # half of the 10 m/s lost
+    assert collisions.score == 0.0
+    assert collisions.to_dict()["at_fault"] == {"vru": 0, "vehicle": 1, "object": 0}
+
+
+def test_hit_from_behind_is_active_rear_and_not_at_fault():
+    ego = ego_drive(lambda t: 50.0 + 5.0 * t)
+    collisions = _collisions(ego, moving_vehicle(3, 30.0, 0.0, 10.0, range(STEPS)))
+    assert collisions.kind.tolist() == [CollisionType.ACTIVE_REAR]
+    assert collisions.at_fault.tolist() == [False]
+    assert collisions.score == 1.0
+
+
+def test_lateral_contact_is_at_fault_only_during_a_lane_change():
+    straddling = ego_drive(lambda t: 5.0 + 10.0 * t, y=1.75)  # corners over both lanes
+    assert not _one_lane(straddling).any()
+    beside = moving_vehicle(4, 5.0 + 1.461, 3.5, 10.0, range(20, STEPS))
+    collisions = _collisions(straddling, beside)
+    assert collisions.kind.tolist() == [CollisionType.ACTIVE_LATERAL]
+    assert collisions.at_fault.tolist() == [True] and collisions.step.tolist() == [20]
+    in_lane = ego_drive(lambda t: 5.0 + 10.0 * t)
+    assert _one_lane(in_lane).all()
+    collisions = _collisions(in_lane, moving_vehicle(4, 5.0 + 1.461, 2.0, 10.0, range(30, 35)))
+    assert collisions.kind.tolist() == [CollisionType.ACTIVE_LATERAL]
+    assert collisions.at_fault.tolist() == [False]
+    assert collisions.step.tolist() == [30]  # five steps of contact, one collision
+
+
+def test_one_object_halves_two_zero():
+    ego = ego_drive(lambda t: 5.0 + 10.0 * t)
+    cone = moving_vehicle(1, 40.0, 0.0, 0.0, range(STEPS), category="traffic_cone", length=0.5, width=0.5)
+    assert _collisions(ego, cone).score == 0.5
+    second = moving_vehicle(2, 80.0, 0.0, 0.0, range(STEPS), category="barrier", length=0.5, width=0.5)
+    assert _collisions(ego, merge(cone, second)).score == 0.0
+
+
+@pytest.mark.parametrize(("out_m", "score"), [(0.2, 1.0), (0.5, 0.0)])
+def test_drivable_area(out_m, score):
+    ego = ego_drive(lambda t: 5.0 + 8.0 * t, y=3.5 + 1.75 + out_m - 2.297 / 2)
+    result = drivable_area_compliance(ego, drivable_area())
+    assert result.score == score
+    assert result.max_distance_m == pytest.approx(out_m)
+    assert len(result.violating_steps) == (0 if score else STEPS)
+
+
+def test_three_metres_backwards_within_a_second_scores_half():
+    # still, then 3 m backwards over 1 s (10 steps), then still
+    ego = ego_drive(lambda t: 50.0 - 3.0 * np.clip(t - 5.0, 0.0, 1.0))
+    rows = route_rows(road(), ego.center_xy(), ego.yaw)
+    result = driving_direction_compliance(ego, road(), rows)
+    assert result.min_progress_m == pytest.approx(-3.0)
+    assert result.score == 0.5
+    assert driving_direction_compliance(ego, road(), rows, NuplanMetricsConfig(driving_direction_violation_m=2.5)).score == 0.0
+
+
+def test_speed_limit_twelve_on_ten():
+    ego = ego_drive(lambda t: 5.0 + 12.0 * t)
+    result = speed_limit_compliance(ego, road(), route_rows(road(), ego.center_xy(), ego.yaw))
+    assert result.max_overspeed_mps == pytest.approx(2.0)
+    assert result.score == pytest.approx(1.0 - (STEPS * 2.0 * 0.1) / (2.23 * 20.0))
+
+
+def test_harsh_brake_is_uncomfortable():
+    ego = ego_drive(lambda t: 5.0 + np.where(t < 5 / 3, 10.0 * t - 3.0 * t**2, 25.0 / 3))
+    comfort = ego_is_comfortable(ego)
+    assert comfort.min_lon_accel_mps2 == pytest.approx(-6.0)
+    assert comfort.score == 0.0
+    assert ego_is_comfortable(EXPERT).score == 1.0
+
+
+def _ttc(ego, boxes):
+    collisions = _collisions(ego, boxes)
+    return time_to_collision_within_bound(ego, agents(boxes, ego.steps), collisions, _one_lane(ego),
+                                          np.zeros(ego.steps, dtype=bool))
+
+
+@pytest.mark.parametrize(("gap_m", "ttc_s", "score"), [(4.95, 0.5, 0.0), (19.95, 2.0, 1.0)])
+def test_time_to_collision_with_a_stopped_car_ahead(gap_m, ttc_s, score):
+    ego = ego_drive(lambda t: 5.0 + 10.0 * t, steps=3)
+    front_m = 5.0 + 1.461 + 5.176 / 2
+    stopped = [[(1, "vehicle", front_m + gap_m + 2.25, 0.0, 0.0, 0.0, 0.0, 4.5, 2.0)] for _ in range(3)]
+    result = _ttc(ego, stopped)
+    assert result.ttc_s[0] == pytest.approx(ttc_s)
+    assert result.score == score
+
+
+def test_time_to_collision_ignores_tracks_behind_and_a_stopped_ego():
+    ego = ego_drive(lambda t: 5.0 + 10.0 * t, steps=3)
+    behind = [[(1, "vehicle", -10.0, 0.0, 0.0, 20.0, 0.0, 4.5, 2.0)] for _ in range(3)]
+    assert np.isinf(_ttc(ego, behind).min_ttc_s)
+    still = ego_drive(lambda t: 5.0 + 0.0 * t, steps=3)
+    ahead = [[(1, "vehicle", 15.0, 0.0, np.pi, 5.0, 0.0, 4.5, 2.0)] for _ in range(3)]
+    assert np.isinf(_ttc(still, ahead).min_ttc_s)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.sampled_from([0.0, 0.5, 1.0]), min_size=4, max_size=4),
+       st.lists(st.floats(0.0, 1.0), min_size=4, max_size=4))
+def test_scenario_score_is_the_product_times_the_weighted_average(multipliers, weighted):
+    score = scenario_score(*multipliers, *weighted)
+    expected = np.prod(multipliers) * (5 * weighted[0] + 5 * weighted[1] + 4 * weighted[2] + 2 * weighted[3]) / 16
+    assert score == pytest.approx(expected)
+    assert 0.0 <= score <= 1.0
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.floats(0.0, 15.0), st.floats(-1.5, 5.0), st.floats(-0.2, 0.2))
+def test_every_score_lies_in_zero_one(speed, y, yaw):
+    ego = ego_drive(lambda t: 5.0 + speed * t, y=y, yaw=yaw)
+    result = nuplan_metrics(ego, agents(moving_vehicle(1, 60.0, 0.0, 3.0, range(STEPS))), EXPERT, road(),
+                            drivable_area())
+    scores = [v["score"] for v in result.to_dict().values() if isinstance(v, dict)]
+    assert all(0.0 <= s <= 1.0 for s in [result.score, *scores])

@@ -1,0 +1,56 @@
+"""The thresholds of every metric and the score's weights, defaulting to the nuPlan devkit's
+closed-loop configuration (script/config/common/simulation_metric/**.yaml and
+script/config/simulation/metric_aggregator/closed_loop_nonreactive_agents_weighted_average.yaml)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+
+@dataclass(frozen=True)
+class NuplanMetricsConfig:
+    # no_ego_at_fault_collisions (no_ego_at_fault_collisions.py, idm/utils.py, collision_utils.py)
+    max_at_fault_vru: int = 0
+    max_at_fault_vehicle: int = 0
+    max_at_fault_object: int = 1
+    ego_stopped_speed_mps: float = 5e-2  # _get_collision_type: ego speed <= this is stopped
+    track_stopped_speed_mps: float = 5e-3  # is_track_stopped
+    behind_angle_deg: float = 150.0  # is_agent_behind: angle from the ego heading above this
+    ahead_angle_deg: float = 20.0  # is_agent_ahead: below this (TTC's track filter)
+    ego_mass_kg: float = 2000.0  # ego_delta_v_collision
+    agent_mass_kg: float = 2000.0
+    # drivable_area_compliance
+    drivable_area_max_violation_m: float = 0.3
+    # driving_direction_compliance (code and yaml; the docs' single 1 m threshold is older)
+    driving_direction_compliance_m: float = 2.0
+    driving_direction_violation_m: float = 6.0
+    driving_direction_horizon_s: float = 1.0
+    # ego_progress_along_expert_route, ego_is_making_progress
+    score_progress_threshold_m: float = 0.1
+    min_progress_ratio: float = 0.2
+    # time_to_collision_within_bound (the yaml's 3 s; the docs say 5 s)
+    ttc_time_step_s: float = 0.1
+    ttc_horizon_s: float = 3.0
+    least_min_ttc_s: float = 0.95
+    ttc_ego_stopped_speed_mps: float = 5e-3  # compute_time_to_collision's stopped_speed_threshold
+    # speed_limit_compliance
+    max_overspeed_mps: float = 2.23
+    # ego_is_comfortable (low_level/ego_*_statistics.yaml)
+    min_lon_accel_mps2: float = -4.05
+    max_lon_accel_mps2: float = 2.40
+    max_abs_lat_accel_mps2: float = 4.89
+    max_abs_yaw_accel_radps2: float = 1.93
+    max_abs_yaw_rate_radps: float = 0.95
+    max_abs_lon_jerk_mps3: float = 4.13
+    max_abs_jerk_mps3: float = 8.37
+    # scenario score weights of the weighted average
+    weight_ttc: float = 5.0
+    weight_progress: float = 5.0
+    weight_speed_limit: float = 4.0
+    weight_comfort: float = 2.0
+
+    def to_dict(self) -> dict[str, float]:
+        return asdict(self)
+
+
+DEFAULT_CONFIG = NuplanMetricsConfig()
