@@ -240,6 +240,73 @@ def reproduce(
 
 
 @app.command()
+def simulate(
+    scenes: Path = typer.Option(..., "--scenes", exists=True, file_okay=False, help="Scenes folder (tofg-data ingest)."),
+    scenarios: Path = typer.Option(..., "--scenarios", exists=True, dir_okay=False,
+                                   help="Split scenario table (tofg-data mine, then split)."),
+    checkpoints: list[Path] = typer.Option([], "--checkpoint", help="A trained checkpoint to drive (repeatable)."),
+    planners: str = typer.Option("expert,constant-velocity,idm", "--planners",
+                                 help="Reference planners beside the checkpoints: a comma list of expert, "
+                                      "constant-velocity, idm (or none)."),
+    out: Path = typer.Option(Path("simulate_out"), "--out", help="Folder: simulate.md, simulate.json, simulate.png."),
+    split: str = typer.Option("test", "--split", help="Split the scenarios are drawn from."),
+    num: int = typer.Option(50, "--num", min=1, help="Scenarios (the paper's 50), drawn with --seed."),
+    duration_s: float = typer.Option(20.0, "--duration-s", help="Seconds simulated per scenario (the paper's 20)."),
+    replan_s: float = typer.Option(0.5, "--replan-s", help="Seconds between replans: 0.5, the plans' own step, "
+                                                           "by default; 0.1 is nuPlan's 10 Hz."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the scenario draw."),
+    correction: bool = typer.Option(True, "--correction/--no-correction",
+                                    help="The auto-correction (shorten an unsafe step along the plan, else stop)."),
+    threads: int = typer.Option(1, "--threads", min=1, help="Torch threads per scenario (fixed, so the numbers "
+                                                            "never depend on --workers)."),
+    workers: int = typer.Option(1, "--workers", min=1, help="Scenarios run in parallel."),
+    executor: str = typer.Option("local", "--executor", help="local (process pool) or ray."),
+    address: str | None = typer.Option(None, "--address", help="Ray cluster address (default: a local instance)."),
+    cache_dir: Path | None = typer.Option(None, "--cache-dir", help="Static TOFG maps cache (default OUT/_static; "
+                                                                  "a build's SHARDS/_build/static is reused as is)."),
+) -> None:
+    """Drive checkpoints and reference planners in closed loop (Table IV).
+
+    Each of --num scenarios of the split runs --duration-s: the planner replans every --replan-s
+    from the TOFG (and each baseline's inputs) rebuilt online from the simulated ego and the
+    replayed agents; the ego tracks the plan perfectly. Scored by the paper's Table IV metrics and
+    the nuPlan closed-loop metrics and score; tofg_model/simulation/README.md defines them all."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from tofg_model.simulation.config import CorrectionConfig, SimulationConfig
+    from tofg_model.simulation.maps import MapStore
+    from tofg_model.simulation.report import write_outputs
+    from tofg_model.simulation.run import REFERENCE_PLANNERS, simulate as run_simulate
+
+    references = [] if planners.strip() in ("", "none") else [p.strip() for p in planners.split(",")]
+    unknown = [p for p in references if p not in REFERENCE_PLANNERS]
+    if unknown:
+        _error(f"--planners: unknown {', '.join(unknown)}; choose from {', '.join(REFERENCE_PLANNERS)}")
+        raise typer.Exit(2)
+    config = SimulationConfig(num=num, duration_s=duration_s, replan_s=replan_s, seed=seed, threads=threads,
+                              correction=CorrectionConfig(enabled=correction))
+    specs = tuple(references) + tuple(str(c) for c in checkpoints)
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  console=console) as bars:
+        tasks: dict[str, int] = {}
+
+        def on_progress(scenario: str, done: int, total: int, planner: str) -> None:
+            if scenario not in tasks:
+                tasks[scenario] = bars.add_task(scenario[-40:], total=total)
+            bars.update(tasks[scenario], completed=done, total=total, description=f"{scenario[-32:]} {planner}")
+
+        record = run_simulate(scenes, scenarios, specs, out, split=split, config=config, workers=workers,
+                              executor=executor, address=address, cache_dir=cache_dir, on_progress=on_progress)
+    written = write_outputs(record, out, MapStore(scenes, cache_dir or out / "_static"))
+    console.print(written.markdown.read_text(encoding="utf-8"))
+    console.print("written: " + ", ".join(str(p) for p in (written.markdown, written.json, written.picture) if p))
+    if written.picture is None:
+        from tofg_model.pictures import MISSING
+
+        console.print(f"simulate.png: {MISSING}", markup=False)
+
+
+@app.command()
 def report(
     folder: Path = typer.Argument(..., exists=True, file_okay=False, help="A run folder, e.g. demo_out."),
 ) -> None:

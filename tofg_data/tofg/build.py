@@ -27,14 +27,17 @@ from tofg_data.tofg.traffic_lights import light_one_hot
 
 
 def build_tofg(static: StaticMap, log: SceneLog, anchor_frame: int, config: TofgConfig,
-               kind: str = "") -> dict[str, np.ndarray]:
+               kind: str = "", with_future: bool = True) -> dict[str, np.ndarray]:
     """The sample anchored at lidar frame ``anchor_frame`` of ``log``: the tensors of
-    ``sample.TENSORS``, in that order. Raises SampleError when the scenario cannot be built."""
+    ``sample.TENSORS``, in that order. Raises SampleError when the scenario cannot be built.
+    ``with_future=False`` (closed-loop planning, where the future is what is being planned) leaves
+    the target NaN instead of reading the log's future."""
     if not 0 <= anchor_frame < len(log.frame_timestamp_us):
         raise SampleError(f"log {log.log}: anchor frame {anchor_frame} is outside the log")
     origin = origin_of(log, anchor_frame)
     frames = history_frames(log, anchor_frame, config)
-    target = future_targets(log, origin, config)
+    target = (future_targets(log, origin, config) if with_future
+              else np.full((config.future_steps, 3), np.nan, dtype=np.float32))
     scene = log.frame_scene[anchor_frame]
     route = log.scene_route[scene] if scene >= 0 else np.zeros(0, dtype=np.int64)
     occupant_track = occupant_tracks(log, config)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import shapely
 
-from tofg_data.nuplan.vehicle import EGO_LENGTH_M, EGO_WIDTH_M
+from tofg_data.nuplan.vehicle import EGO_LENGTH_M, EGO_REAR_AXLE_TO_CENTER_M, EGO_WIDTH_M
 
 # corner order of the devkit's OrientedBox.all_corners(): front left, rear left, rear right, front right
 _CORNER_SIGNS = np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]])
@@ -31,3 +31,11 @@ def ego_corners(center_xy: np.ndarray, yaw: np.ndarray) -> np.ndarray:
 def polygons(corners: np.ndarray) -> np.ndarray:
     """Shapely polygons of (N, 4, 2) corner arrays."""
     return shapely.polygons(np.concatenate([corners, corners[:, :1]], axis=1))
+
+
+def ego_corners_at(x: np.ndarray, y: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """(S, 4, 2) corners of the ego box at rear-axle poses (the centre lies
+    EGO_REAR_AXLE_TO_CENTER_M ahead)."""
+    x, y, yaw = (np.atleast_1d(np.asarray(v, dtype=np.float64)) for v in (x, y, yaw))
+    center = np.column_stack([x + EGO_REAR_AXLE_TO_CENTER_M * np.cos(yaw), y + EGO_REAR_AXLE_TO_CENTER_M * np.sin(yaw)])
+    return ego_corners(center, yaw)

@@ -1,0 +1,68 @@
+"""The one configuration of a closed-loop run (the paper's section IV.B protocol): frozen, hashable,
+defaults from the paper and nuPlan."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+
+@dataclass(frozen=True)
+class CorrectionConfig:
+    """The auto-correction (paper IV.B adds one "to avoid collision or driving out of the road" and
+    does not define it; README.md in this folder does). ``fractions``: the shortened steps tried
+    along the plan, longest first; the last, 0, is a stop."""
+
+    enabled: bool = True
+    fractions: tuple[float, ...] = (1.0, 0.75, 0.5, 0.25, 0.0)
+    drivable_tolerance_m: float = 0.3  # nuPlan's drivable-area compliance threshold
+
+    def __post_init__(self) -> None:
+        f = self.fractions
+        if not f or f[-1] != 0.0 or any(not 0 <= a <= 1 for a in f) or any(a <= b for a, b in zip(f, f[1:])):
+            raise ValueError("CorrectionConfig.fractions must decrease strictly within [0, 1] and end at 0 (a stop)")
+        if not self.drivable_tolerance_m >= 0:
+            raise ValueError("CorrectionConfig.drivable_tolerance_m must be >= 0")
+
+
+@dataclass(frozen=True)
+class SimulationConfig:
+    """``num`` scenarios of ``duration_s``, drawn from a split with ``seed``; the ego state is
+    simulated every ``step_s`` (nuPlan's 10 Hz) and the planner replans every ``replan_s``.
+
+    The default replan interval is 0.5 s, the planners' own output step: the pose reached at the
+    next replan is then a point the model predicted, not an interpolation of it, and a run costs a
+    fifth of replanning at every 0.1 s step (``replan_s=0.1``: nuPlan's cadence)."""
+
+    num: int = 50
+    duration_s: float = 20.0
+    step_s: float = 0.1
+    replan_s: float = 0.5
+    seed: int = 0
+    # the intra-op threads of each scenario's inference: fixed, so that the numbers do not depend
+    # on how many workers run side by side (torch's CPU results can depend on its thread count)
+    threads: int = 1
+    correction: CorrectionConfig = field(default_factory=CorrectionConfig)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.num, int) or self.num < 1 or not isinstance(self.threads, int) or self.threads < 1:
+            raise ValueError("SimulationConfig: num and threads must be ints >= 1")
+        if not self.step_s > 0 or not self.duration_s >= self.step_s or not self.replan_s >= self.step_s:
+            raise ValueError("SimulationConfig: need step_s > 0 and duration_s, replan_s >= step_s")
+        for name in ("duration_s", "replan_s"):
+            ratio = getattr(self, name) / self.step_s
+            if abs(ratio - round(ratio)) > 1e-9:
+                raise ValueError(f"SimulationConfig.{name} ({getattr(self, name)}) must be a multiple of step_s "
+                                 f"({self.step_s})")
+
+    @property
+    def steps(self) -> int:
+        """Simulated steps after the start (the trace has ``steps + 1`` states)."""
+        return int(round(self.duration_s / self.step_s))
+
+    @property
+    def steps_per_replan(self) -> int:
+        return int(round(self.replan_s / self.step_s))
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+

@@ -1,0 +1,77 @@
+"""The auto-correction (paper IV.B: "to avoid collision or driving out of the road", undefined there).
+
+Defined here: before the ego moves along a plan to the next replan, the steps it would take are
+checked. They are unsafe if at some step the ego's box overlaps a logged box (any category) that
+it does not already overlap now, or a corner of the box lies farther outside the drivable area
+than ``drivable_tolerance_m`` and farther than it lies now (so an ego already outside may still
+drive back). Unsafe steps are shortened along the plan: the ego covers the fraction ``a`` of the
+planned motion (the plan evaluated at ``a`` times the elapsed time), for each ``a`` of
+``CorrectionConfig.fractions`` in turn, and the first safe one is taken; the last, 0, is a stop.
+A correction fires when the fraction taken is below 1; a stop is counted apart.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+
+from tofg_model.simulation.nuplan_metrics.boxes import box_corners, ego_corners_at, polygons
+from tofg_model.simulation.config import CorrectionConfig
+from tofg_model.simulation.plan import Plan
+from tofg_model.simulation.world import ScenarioWorld
+
+
+@dataclass(frozen=True)
+class Corrected:
+    x: np.ndarray
+    y: np.ndarray
+    yaw: np.ndarray
+    fraction: float  # of the planned motion taken (1: as planned, 0: stopped)
+
+
+def follow(plan: Plan, world: ScenarioWorld, step: int, steps: int, config: CorrectionConfig) -> Corrected:
+    """The ego's poses at steps ``step + 1 .. step + steps`` along ``plan`` (made at ``step``),
+    corrected if ``config.enabled``."""
+    t = world.time_s
+    elapsed = t[step + 1:step + steps + 1] - t[step]
+    if not config.enabled:
+        return Corrected(*plan.pose_at(elapsed), fraction=1.0)
+    now = plan.pose_at(np.zeros(1))
+    frames = world.frames[step:step + steps + 1]
+    checker = _Checker(world, frames, *now)
+    for fraction in config.fractions:
+        x, y, yaw = plan.pose_at(fraction * elapsed)
+        if fraction == 0.0 or checker.safe(x, y, yaw, config.drivable_tolerance_m):
+            return Corrected(x, y, yaw, fraction)
+    raise AssertionError("unreachable: the fractions end with a stop")
+
+
+class _Checker:
+    """The boxes of the frames ahead in one STRtree, and what the ego overlaps now."""
+
+    def __init__(self, world: ScenarioWorld, frames: np.ndarray, x0: np.ndarray, y0: np.ndarray,
+                 yaw0: np.ndarray) -> None:
+        log = world.log
+        counts = log.box_start[frames + 1] - log.box_start[frames]
+        rows = np.concatenate([np.arange(log.box_start[f], log.box_start[f + 1]) for f in frames])
+        self.step = np.repeat(np.arange(len(frames)), counts)  # 0 = now, i = i-th step ahead
+        self.track = log.box_track[rows]
+        self.tree = shapely.STRtree(polygons(box_corners(log.box_x[rows], log.box_y[rows], log.box_yaw[rows],
+                                                         log.box_length[rows], log.box_width[rows])))
+        self.drivable = world.drivable
+        corners = ego_corners_at(x0, y0, yaw0)[0]
+        self.outside_now_m = float(self.drivable.distance_outside_m(corners[:, 0], corners[:, 1]).max())
+        ego_now = polygons(corners[None])[0]
+        hit = self.tree.query(ego_now, predicate="intersects")
+        self.overlapped = set(self.track[hit[self.step[hit] == 0]].tolist())
+
+    def safe(self, x: np.ndarray, y: np.ndarray, yaw: np.ndarray, tolerance_m: float) -> bool:
+        corners = ego_corners_at(x, y, yaw)
+        outside = self.drivable.distance_outside_m(corners[..., 0].ravel(), corners[..., 1].ravel())
+        if outside.max() > max(tolerance_m, self.outside_now_m):
+            return False
+        ego_i, box = self.tree.query(polygons(corners), predicate="intersects")
+        same_step = self.step[box] == ego_i + 1
+        return not any(t not in self.overlapped for t in self.track[box[same_step]].tolist())

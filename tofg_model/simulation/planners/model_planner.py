@@ -1,0 +1,46 @@
+"""A trained checkpoint as a planner: at every replan the TOFG (and every baseline's inputs) is
+rebuilt from the simulated log by ``build_tofg``, with the TOFG configuration the model was
+trained on and the static map of ``build``, then the model predicts 12 poses (0.5 s apart)."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import torch
+
+from tofg_data.tofg.build import build_tofg
+from tofg_data.tofg.config import TofgConfig
+from tofg_model.checkpoint import load_checkpoint, model_from_checkpoint
+from tofg_model.data.batch import collate
+from tofg_model.models.kinematic import FUTURE_STEP_S
+from tofg_model.simulation.plan import Plan, plan_from_ego_frame
+from tofg_model.simulation.planners.base import PlannerInput, PlanTiming
+from tofg_model.simulation.world import ScenarioWorld
+from tofg_model.simulation.maps import MapStore
+
+
+class ModelPlanner:
+    """``name``: how tables label it (default: the model's name and the checkpoint's folder)."""
+
+    def __init__(self, checkpoint: Path, maps: MapStore, name: str | None = None) -> None:
+        saved = load_checkpoint(checkpoint)
+        self.model = model_from_checkpoint(saved).eval()
+        self.model_name = saved["model"]["name"]
+        self.tofg = TofgConfig.from_dict(saved["data"]["tofg"])
+        self.maps = maps
+        self.name = name or f"{self.model_name} ({Path(checkpoint).parent.name})"
+
+    def prepare(self, world: ScenarioWorld) -> None:
+        self.maps.static(world.log.location, self.tofg)
+
+    def plan(self, state: PlannerInput) -> tuple[Plan, PlanTiming]:
+        start = time.perf_counter()
+        static = self.maps.static(state.world.log.location, self.tofg)
+        sample = build_tofg(static, state.log, state.frame, self.tofg, kind="closed-loop", with_future=False)
+        batch = collate([sample])
+        built = time.perf_counter()
+        with torch.inference_mode():
+            poses = self.model(batch)[0].double().numpy()
+        plan = plan_from_ego_frame(poses, FUTURE_STEP_S, *state.ego_pose)
+        return plan, PlanTiming(build_s=built - start, inference_s=time.perf_counter() - built)

@@ -1,0 +1,140 @@
+"""``tofg-model simulate``: closed-loop runs of checkpoints and reference planners over the same
+scenarios, one unit of work per scenario (every planner drives it in turn), on a local process
+pool or Ray. Each unit fixes torch's threads and reads only its own inputs, so the numbers are the
+same for any number of workers; results are gathered in the scenarios' drawn order."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from tofg_data.executors import make_executor
+from tofg_data.executors.progress import progress_queue
+from tofg_data.scenes.scene_log import SceneLog
+from tofg_data.tofg.config import TofgConfig
+from tofg_data.tofg.errors import SampleError
+from tofg_model.checkpoint import load_checkpoint
+from tofg_model.simulation.config import SimulationConfig
+from tofg_model.simulation.maps import MapStore
+from tofg_model.simulation.nuplan_metrics import nuplan_metrics
+from tofg_model.simulation.planners.base import Planner
+from tofg_model.simulation.planners.constant_velocity import ConstantVelocityPlanner
+from tofg_model.simulation.planners.expert import ExpertPlanner
+from tofg_model.simulation.planners.idm import IdmPlanner
+from tofg_model.simulation.planners.model_planner import ModelPlanner
+from tofg_model.simulation.planning_metrics import table_iv_metrics
+from tofg_model.simulation.rollout import roll_out
+from tofg_model.simulation.scenarios import draw_scenarios
+from tofg_model.simulation.world import load_world
+
+REFERENCE_PLANNERS: dict[str, Callable[[], Planner]] = {
+    "expert": ExpertPlanner, "constant-velocity": ConstantVelocityPlanner, "idm": IdmPlanner}
+
+
+@dataclass(frozen=True)
+class ScenarioJob:
+    scenes: Path
+    cache_dir: Path
+    row: dict
+    planners: tuple[str, ...]  # reference planner names or checkpoint paths
+    config: SimulationConfig
+    tofg: TofgConfig  # the history the scenarios must hold (every planner's is the same length)
+    progress: object | None = None  # queue of (unit, done, total, stage)
+
+
+def make_planner(spec: str, maps: MapStore) -> Planner:
+    """A reference planner by name, or a checkpoint by path."""
+    if spec in REFERENCE_PLANNERS:
+        return REFERENCE_PLANNERS[spec]()
+    return ModelPlanner(Path(spec), maps)
+
+
+def planner_label(spec: str) -> str:
+    """How tables name a planner: its name, or a checkpoint's model and run folder."""
+    if spec in REFERENCE_PLANNERS:
+        return spec
+    saved = load_checkpoint(Path(spec))
+    return f"{saved['model']['name']} ({Path(spec).parent.name})"
+
+
+def run_scenario(job: ScenarioJob) -> dict:
+    """Every planner on one scenario: a JSON-able record (``failed`` with the reason if the scenario
+    cannot run: it is reported, never dropped)."""
+    torch.set_num_threads(job.config.threads)
+    row = job.row
+    name = f"{row['log']}@{row['anchor_token']}"
+    maps = MapStore(job.scenes, job.cache_dir)
+    try:
+        log = SceneLog.read(job.scenes, row["location"], row["log"])
+        world = load_world(row, log, maps.lanes(row["location"]), maps.drivable(row["location"]), job.tofg,
+                           job.config)
+    except (SampleError, KeyError, ValueError, OSError) as exc:
+        return {"scenario": name, "failed": f"{type(exc).__name__}: {exc}"}
+    expert, agents = world.expert, world.agents
+    runs = []
+    for i, spec in enumerate(job.planners):
+        planner = make_planner(spec, maps)
+        planner.prepare(world)
+        start = time.perf_counter()
+        rollout = roll_out(world, planner, job.config, _reporter(job.progress, name, i, len(job.planners), planner.name))
+        wall_s = time.perf_counter() - start
+        scores = nuplan_metrics(rollout.ego, agents, expert, world.lanes, world.drivable.union)
+        runs.append({
+            "planner": spec, "table_iv": table_iv_metrics(rollout.ego, expert).to_dict(),
+            "nuplan": scores.to_dict(), "corrections": rollout.corrections, "stops": rollout.stops,
+            "wall_s": wall_s, "simulated_s": float(world.time_s[-1]),
+            "replans": {"step": rollout.replan_step.tolist(), "fraction": rollout.fraction.tolist(),
+                        "build_s": rollout.build_s.tolist(), "inference_s": rollout.inference_s.tolist()},
+            "ego": {"time_s": rollout.ego.time_s.tolist(), "x": rollout.ego.x.tolist(), "y": rollout.ego.y.tolist(),
+                    "yaw": rollout.ego.yaw.tolist()},
+        })
+    return {"scenario": name, "location": row["location"], "log": row["log"], "anchor_token": row["anchor_token"],
+            "expert": {"x": expert.x.tolist(), "y": expert.y.tolist(), "yaw": expert.yaw.tolist()}, "runs": runs}
+
+
+def _reporter(progress: object | None, scenario: str, planner_index: int, planners: int,
+              planner: str) -> Callable[[int, int], None] | None:
+    """Replans done in the scenario, over all its planners, onto the progress queue."""
+    if progress is None:
+        return None
+
+    def report(done: int, total: int) -> None:
+        progress.put((scenario, planner_index * total + done, planners * total, planner))
+
+    return report
+
+
+def simulate(scenes: Path, scenarios: Path, planners: tuple[str, ...], out: Path, *, split: str = "test",
+             config: SimulationConfig = SimulationConfig(), workers: int = 1, executor: str = "local",
+             address: str | None = None, cache_dir: Path | None = None,
+             on_progress: Callable[[str, int, int, str], None] | None = None) -> dict:
+    """Drive ``config.num`` scenarios of ``split`` with every planner; return the run's record
+    (``report.write_outputs`` writes simulate.md / .json / .png from it)."""
+    scenes, out = Path(scenes), Path(out)
+    cache_dir = Path(cache_dir) if cache_dir else out / "_static"
+    if not planners:
+        raise ValueError("no planners: name reference planners and / or checkpoints")
+    labels = {spec: planner_label(spec) for spec in planners}
+    tofgs = {spec: TofgConfig.from_dict(load_checkpoint(Path(spec))["data"]["tofg"]) for spec in planners
+             if spec not in REFERENCE_PLANNERS}
+    history = next(iter(tofgs.values()), TofgConfig())
+    rows = draw_scenarios(scenes, scenarios, split, config, history)
+    if not rows:
+        raise ValueError(f"{scenarios}: no scenario of split {split!r} fits {config.duration_s:g} s in its log")
+    maps = MapStore(scenes, cache_dir)
+    for location in sorted({r["location"] for r in rows}):  # built once here, not by racing workers
+        maps.lanes(location), maps.drivable(location)
+        for tofg in tofgs.values():
+            maps.static(location, tofg)
+    pool = make_executor(executor, workers, address)
+    with progress_queue(executor == "local", workers, on_progress) as queue:
+        jobs = [ScenarioJob(scenes, cache_dir, row, tuple(planners), config, history, queue) for row in rows]
+        by_name = {r["scenario"]: r for r in pool.map_unordered(run_scenario, jobs)}
+    ordered = [by_name[f"{r['log']}@{r['anchor_token']}"] for r in rows]
+    return {"config": config.to_dict(), "split": split, "scenes": str(scenes), "scenarios": str(scenarios),
+            "planners": [{"spec": spec, "label": labels[spec]} for spec in planners], "results": ordered}
+

@@ -1,0 +1,94 @@
+"""One closed-loop scenario's fixed part: the log and map it runs on, the simulation's time points
+(lidar frames), the expert's drive and the replayed agents at them.
+
+The simulation clock runs on the log's lidar frames: step k is the frame nearest to
+``t_start + k * step_s``. Replanning then anchors the TOFG at a lidar frame exactly, as ``build``
+does, and the replayed agents are the log's boxes at that frame, not interpolations of them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import numpy as np
+
+from tofg_data.scenes.drivable_area import DrivableArea
+from tofg_data.scenes.scene_log import SceneLog
+from tofg_data.scenes.scene_map import SceneMap
+from tofg_data.tofg.config import TofgConfig
+from tofg_data.tofg.errors import SampleError
+from tofg_data.tofg.occupants import history_frames
+from tofg_model.simulation.config import SimulationConfig
+from tofg_model.simulation.nuplan_metrics.trace import AgentTrace, EgoTrace
+
+# the most a simulation step's lidar frame may be off its ideal time (nuPlan's lidar runs at 20 Hz)
+FRAME_TOLERANCE_S = 0.05
+
+
+@dataclass(frozen=True, eq=False)
+class ScenarioWorld:
+    """``frames`` (S + 1,): the lidar frame of each simulation step, the first the scenario's anchor."""
+
+    name: str  # "<log>@<anchor token>"
+    log: SceneLog
+    lanes: SceneMap
+    drivable: DrivableArea
+    frames: np.ndarray
+    route: np.ndarray  # roadblock ids of the scenario's route (empty if none)
+
+    @property
+    def time_s(self) -> np.ndarray:
+        """(S + 1,) seconds since the start, of each step's frame."""
+        t = self.log.frame_timestamp_us[self.frames]
+        return (t - t[0]) / 1e6
+
+    @property
+    def expert(self) -> EgoTrace:
+        """The logged ego at the simulation's steps (rear axle)."""
+        f = self.frames
+        return EgoTrace(time_s=self.time_s, x=self.log.ego_x[f], y=self.log.ego_y[f], yaw=self.log.ego_yaw[f])
+
+    @property
+    def goal(self) -> np.ndarray:
+        """(3,) x, y, yaw of the expert at the end: the scenario's goal (paper IV.B)."""
+        f = self.frames[-1]
+        return np.array([self.log.ego_x[f], self.log.ego_y[f], self.log.ego_yaw[f]])
+
+    @property
+    def agents(self) -> AgentTrace:
+        """Every logged box (all categories) at the simulation's steps: non-reactive agents."""
+        log = self.log
+        counts = log.box_start[self.frames + 1] - log.box_start[self.frames]
+        rows = np.concatenate([np.arange(log.box_start[f], log.box_start[f + 1]) for f in self.frames])
+        return AgentTrace(start=np.concatenate([[0], np.cumsum(counts)]).astype(np.int64), track=log.box_track[rows],
+                          category=log.track_category[log.box_track[rows]], x=log.box_x[rows], y=log.box_y[rows],
+                          yaw=log.box_yaw[rows], vx=log.box_vx[rows], vy=log.box_vy[rows],
+                          length=log.box_length[rows], width=log.box_width[rows])
+
+
+def simulation_frames(log: SceneLog, anchor_frame: int, config: SimulationConfig) -> np.ndarray:
+    """The lidar frame of each step: nearest to the ideal time; SampleError if the log ends first
+    or has a gap."""
+    t = log.frame_timestamp_us
+    wanted = t[anchor_frame] + np.round(np.arange(config.steps + 1) * config.step_s * 1e6).astype(np.int64)
+    if wanted[-1] > t[-1] + FRAME_TOLERANCE_S * 1e6:
+        raise SampleError(f"log {log.log}: {config.duration_s:g} s from the anchor runs past the log's end "
+                          f"({(t[-1] - t[anchor_frame]) / 1e6:.1f} s left)")
+    k = np.clip(np.searchsorted(t, wanted), 1, len(t) - 1)
+    k = k - ((wanted - t[k - 1]) <= (t[k] - wanted))
+    if np.any(np.abs(t[k] - wanted) > FRAME_TOLERANCE_S * 1e6) or np.any(np.diff(k) <= 0):
+        raise SampleError(f"log {log.log}: no lidar frame within {FRAME_TOLERANCE_S * 1e3:.0f} ms of every "
+                          f"{config.step_s:g} s step (a gap in the log)")
+    return k
+
+
+def load_world(row: dict, log: SceneLog, lanes: SceneMap, drivable: DrivableArea,
+               tofg: TofgConfig, config: SimulationConfig) -> ScenarioWorld:
+    """The world of one scenario row (``log``, ``anchor_token``); SampleError if it cannot run
+    (no full history before the anchor, or the log ends within the duration)."""
+    anchor = log.frame_of_token(row["anchor_token"])
+    history_frames(log, anchor, tofg)  # raises if the history is not in the log
+    frames = simulation_frames(log, anchor, config)
+    scene = log.frame_scene[anchor]
+    route = log.scene_route[scene] if scene >= 0 else np.zeros(0, dtype=np.int64)
+    return ScenarioWorld(name=f"{row['log']}@{row['anchor_token']}", log=log, lanes=lanes,
+                         drivable=drivable, frames=frames, route=route)
