@@ -29,6 +29,20 @@ CROSS = "cross-attention"
 # LaneGCN stage -> what its rows are (the ego's pairs of the stage run to these)
 STAGE_ROWS = {"a2l": "lane", "l2a": "lane", "a2a": "agent"}
 
+# what each stage's weight is: the picture's caption (the README and the command's help say the same)
+DEFINITIONS = {
+    CROSS: "TOFG-GAT: the softmax weights of the ego's cross-attention query (eq. 2) per head, over all T "
+           "frames' nodes of the sample (summing to 1 per head); drawn: the current frame's nodes, whose share "
+           "of the weight each title gives; the mean panel averages the heads.",
+    "a2l": "A2L: the L2 norm of the message the ego sends to each lane node within the A2L radius in the "
+           "stage's last layer, over the sum of the norms of all the ego's A2L messages (sums to 1).",
+    "l2a": "L2A: the L2 norm of the message each lane node within the L2A radius sends to the ego in the "
+           "stage's last layer, over their sum (sums to 1).",
+    "a2a": "A2A: the L2 norm of the message each agent within the A2A radius (the ego itself included) sends to "
+           "the ego in the stage's last layer, over their sum (sums to 1). LaneGCN's attention has no softmax: a "
+           "message is the term its pair adds to the receiver's sum, before the layer's GroupNorm.",
+}
+
 
 class NoAttention(ValueError):
     """A model without an attention this module can read."""

@@ -32,6 +32,16 @@ def parse_edge_types(names: str) -> tuple[EdgeType, ...]:
     return tuple(out)
 
 
+def frame_nodes(sample: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """The node features by frame, (T, n, features) float64, and the segment of each node as its
+    start and end points, (n, 2, 2), in the ego frame (the same segments in every frame)."""
+    frames = sample["agent_history"].shape[1]
+    per_frame = sample["node_features"].astype(np.float64).reshape(frames, -1, len(NODE_FEATURES))
+    mid = per_frame[0][:, [FEATURE["mid_x"], FEATURE["mid_y"]]]
+    vec = per_frame[0][:, [FEATURE["vec_x"], FEATURE["vec_y"]]]
+    return per_frame, np.stack([mid - vec / 2, mid + vec / 2], axis=1)
+
+
 def plot_sample(sample: dict[str, np.ndarray], out_png: Path, edge_types: Sequence[EdgeType] = (),
                 radius_m: float | None = None) -> Path:
     """Draw ``sample`` (the tensors of one build) to ``out_png`` and return the path."""
@@ -42,12 +52,9 @@ def plot_sample(sample: dict[str, np.ndarray], out_png: Path, edge_types: Sequen
     from matplotlib.collections import LineCollection
 
     x = sample["node_features"].astype(np.float64)
-    frames = sample["agent_history"].shape[1]
-    n = len(x) // frames
-    per_frame = x.reshape(frames, n, len(NODE_FEATURES))
+    per_frame, seg = frame_nodes(sample)
+    frames, n = per_frame.shape[:2]
     mid = per_frame[0, :, [FEATURE["mid_x"], FEATURE["mid_y"]]].T
-    vec = per_frame[0, :, [FEATURE["vec_x"], FEATURE["vec_y"]]].T
-    seg = np.stack([mid - vec / 2, mid + vec / 2], axis=1)
 
     fig, ax = plt.subplots(figsize=(10, 10))
     ax.add_collection(LineCollection(seg, colors="#d9d9d9", linewidths=1.0, zorder=1))
