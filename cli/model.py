@@ -9,6 +9,7 @@ from typing import Any
 import typer
 from rich.console import Console
 from rich.markup import escape
+from rich.table import Table
 
 from cli.common import (CACHE_DIR_HELP, CACHE_MAX_GB, CACHE_MAX_HELP, cache_max_bytes, error_boundary, json_object,
                         print_error)
@@ -208,6 +209,67 @@ def compare(
         from tofg_model.pictures import MISSING
 
         console.print(f"compare.png, curves.png: {MISSING}", markup=False)
+
+
+@app.command()
+def attention(
+    checkpoint: Path = typer.Option(..., "--checkpoint", help="A TOFG-GAT or LaneGCN checkpoint."),
+    shards: str = typer.Option(..., "--shards", help="Shard set: a folder or a URL."),
+    sample: str = typer.Option(..., "--sample", help="Index of the sample in the split, or its anchor token (hex)."),
+    out: Path = typer.Option(Path("attention.png"), "--out", help="PNG to write."),
+    split: str = typer.Option("test", "--split", help="Split the sample is in."),
+    top: int = typer.Option(10, "--top", min=1, help="Rows of the listing of the most attended nodes."),
+    cache_dir: Path | None = typer.Option(None, "--cache-dir", help=CACHE_DIR_HELP),
+    cache_max_gb: float = typer.Option(CACHE_MAX_GB, "--cache-max-gb", help=CACHE_MAX_HELP),
+) -> None:
+    """Draw the ego's attention on one sample (the paper's Fig. 5) and list its top nodes.
+
+    TOFG-GAT: the softmax weights of the ego's cross-attention query, one panel per head and one of
+    their mean, over the current frame's nodes; the weights sum to 1 over all frames' nodes, and
+    each panel says the current frame's share. LaneGCN (both orders) has no softmax: the ego's
+    attention to a lane node or agent is the L2 norm of that pair's message in the last layer of
+    a stage, over the sum of those norms for all the ego's pairs of the stage (so 1 in all):
+    A2L (the ego's message to each lane node), L2A (each lane node's to the ego) and A2A (each
+    agent's to the ego, its own included). --top lists the most attended rows over all frames.
+    Definitions: tofg_model/models/README.md, "Attention maps". Other models are refused."""
+    from tofg_model.attention import CROSS, top_nodes
+    from tofg_model.attention_map import draw_attention
+    from tofg_model.attention_sample import sample_attention
+    from tofg_model.pictures import MISSING
+
+    try:
+        result = sample_attention(checkpoint, shards, split, sample, cache_dir=cache_dir,
+                                  cache_max_bytes=cache_max_bytes(console, cache_max_gb))
+    except (ValueError, OSError) as exc:  # no attention, bad shards or checkpoint, no such sample
+        _error(exc)
+        raise typer.Exit(2) from None
+    prov = result.provenance
+    console.print(f"{result.model} on {split} sample {result.index} ({prov.get('log', '')} @ "
+                  f"{prov.get('anchor_token', '')})", markup=False)
+    for stage, weights in result.stages.items():
+        heads = weights.weights.shape[1]
+        rows = top_nodes(weights, result.sample, top)
+        table = Table(title=f"{stage}: the {len(rows)} most attended {weights.kind} rows", min_width=60)
+        for column in ("rank", "index", "frame", "x (m)", "y (m)", "lane", "on route", "occupant", "weight"):
+            table.add_column(column, justify="left" if column in ("lane", "on route", "occupant") else "right")
+        for h in range(heads if heads > 1 else 0):
+            table.add_column(f"head {h + 1}", justify="right")
+        for row in rows:
+            table.add_row(str(row.rank), str(row.index), str(row.frame), f"{row.x:.1f}", f"{row.y:.1f}",
+                          "-" if row.lane is None else str(row.lane),
+                          "-" if row.on_route is None else ("yes" if row.on_route else "no"), row.occupant,
+                          f"{row.weight:.4f}", *(f"{w:.4f}" for w in (row.head_weights if heads > 1 else ())))
+        console.print(table)
+        if stage == CROSS:
+            mass = weights.last_frame().mass
+            console.print("share of the weight on the current frame's nodes: "
+                          + ", ".join(f"head {h + 1} {m:.1%}" for h, m in enumerate(mass))
+                          + f"; mean {mass.mean():.1%}. A TOFG node's lane is not in the sample "
+                            "(its lane_ids are the coarse lane graph's): its position and route flag are given.")
+        elif not len(weights.rows):
+            console.print(f"{stage}: the ego has no pair within the stage's radius")
+    png = draw_attention(result, out)
+    console.print(f"written: {png}" if png is not None else f"{out}: {MISSING}", markup=False)
 
 
 @app.command()
