@@ -222,7 +222,7 @@ def attention(
     cache_dir: Path | None = typer.Option(None, "--cache-dir", help=CACHE_DIR_HELP),
     cache_max_gb: float = typer.Option(CACHE_MAX_GB, "--cache-max-gb", help=CACHE_MAX_HELP),
 ) -> None:
-    """Draw the ego's attention on one sample (the paper's Fig. 5) and list its top nodes.
+    """Draw the ego's attention on a sample (the paper's Fig. 5); list the top nodes.
 
     TOFG-GAT: the softmax weights of the ego's cross-attention query, one panel per head and one of
     their mean, over the current frame's nodes; the weights sum to 1 over all frames' nodes, and
