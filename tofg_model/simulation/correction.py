@@ -2,8 +2,8 @@
 
 Defined here: before the ego moves along a plan to the next replan, the steps it would take are
 checked. They are unsafe if at some step the ego's box overlaps a logged box (any category) that
-it does not already overlap now, or a corner of the box lies farther outside the drivable area
-than ``drivable_tolerance_m`` and farther than it lies now (so an ego already outside may still
+it does not already overlap now, or a corner of the box lies ``drivable_tolerance_m`` or more
+outside the drivable area (nuPlan's compliance threshold) and farther than it lies now (so an ego already outside may still
 drive back). Unsafe steps are shortened along the plan: the ego covers the fraction ``a`` of the
 planned motion (the plan evaluated at ``a`` times the elapsed time), for each ``a`` of
 ``CorrectionConfig.fractions`` in turn, and the first safe one is taken; the last, 0, is a stop.
@@ -70,7 +70,8 @@ class _Checker:
     def safe(self, x: np.ndarray, y: np.ndarray, yaw: np.ndarray, tolerance_m: float) -> bool:
         corners = ego_corners_at(x, y, yaw)
         outside = self.drivable.distance_outside_m(corners[..., 0].ravel(), corners[..., 1].ravel())
-        if outside.max() > max(tolerance_m, self.outside_now_m):
+        worst = float(outside.max())
+        if worst >= tolerance_m and worst > self.outside_now_m:  # ">=": the compliance metric's own test
             return False
         ego_i, box = self.tree.query(polygons(corners), predicate="intersects")
         same_step = self.step[box] == ego_i + 1

@@ -1,0 +1,214 @@
+"""Closed-loop simulation end to end on real synthetic scenes of all four cities: the expert replayed
+through the whole loop is exact and clean; a plan off the road is corrected and counted; a vehicle
+put in the expert's way is hit without the correction (and classified as the devkit does) and
+avoided with it; runs are deterministic and the same on 1 and 2 workers; the command writes its
+three files."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import pytest
+from typer.testing import CliRunner
+
+from cli.model import app
+from tests.model.test_attention import save_run
+from tofg_data.nuplan.locations import LOCATIONS
+from tofg_data.scenes.scene_log import SceneLog
+from tofg_data.tofg.config import TofgConfig
+from tofg_data.tofg.geometry import rotate
+from tofg_model.simulation.config import CorrectionConfig, SimulationConfig
+from tofg_model.simulation.ego_log import simulated_log
+from tofg_model.simulation.maps import MapStore
+from tofg_model.simulation.nuplan_metrics import nuplan_metrics
+from tofg_model.simulation.nuplan_metrics.collisions import CollisionType
+from tofg_model.simulation.plan import Plan, plan_from_ego_frame
+from tofg_model.simulation.planners.base import PlannerInput, PlanTiming
+from tofg_model.simulation.planners.expert import ExpertPlanner
+from tofg_model.simulation.planning_metrics import table_iv_metrics
+from tofg_model.simulation.rollout import roll_out
+from tofg_model.simulation.run import simulate
+from tofg_model.simulation.scenarios import draw_scenarios
+from tofg_model.simulation.world import ScenarioWorld, load_world
+
+PNG = b"\x89PNG\r\n\x1a\n"
+PROTOCOL = SimulationConfig()  # 20 s, replans every 0.5 s, correction on
+NO_CORRECTION = replace(PROTOCOL, correction=CorrectionConfig(enabled=False))
+
+
+def first_world(scenes: Path, scenarios: Path, location: str, config: SimulationConfig = PROTOCOL,
+                moving_m: float = 0.0) -> ScenarioWorld:
+    """The earliest scenario of ``location`` that fits ``config`` (and in which the expert moves at
+    least ``moving_m`` over its first 8 s)."""
+    maps = MapStore(scenes, scenes.parent / "static")
+    rows = pl.read_parquet(scenarios).filter(pl.col("location") == location).sort("anchor_timestamp_us").to_dicts()
+    log = SceneLog.read(scenes, location, rows[0]["log"])
+    for row in rows:
+        try:
+            world = load_world(row, log, maps.lanes(location), maps.drivable(location), TofgConfig(), config)
+        except Exception:  # noqa: BLE001 - the history or the duration does not fit: try the next
+            continue
+        e = world.expert
+        if np.hypot(e.x[80] - e.x[0], e.y[80] - e.y[0]) >= moving_m:
+            return world
+    raise AssertionError(f"no scenario of {location} fits")
+
+
+@pytest.mark.parametrize("location", [loc.map_name for loc in LOCATIONS])
+def test_the_expert_through_the_whole_loop_is_exact_and_clean_in_every_city(city_scenes, city_scenarios, location):
+    world = first_world(city_scenes, city_scenarios, location)
+    rollout = roll_out(world, ExpertPlanner(), PROTOCOL)
+    assert len(rollout.ego.x) == PROTOCOL.steps + 1 == 201
+    table = table_iv_metrics(rollout.ego, world.expert)
+    assert table.l2_max_m == table.l2_yaw_max == table.l2_yaw_sum == 0.0
+    assert table.progress_to_goal_ratio == 1.0 and table.goal_min_m == 0.0
+    scores = nuplan_metrics(rollout.ego, world.agents, world.expert, world.lanes, world.drivable.union)
+    assert scores.ego_progress_along_expert_route.score == 1.0
+    assert len(scores.no_ego_at_fault_collisions.step) == 0  # no collision at all, at fault or not
+    assert scores.drivable_area_compliance.score == 1.0
+    assert scores.drivable_area_compliance.max_distance_m < 0.3
+    assert scores.driving_direction_compliance.score == 1.0
+    assert rollout.corrections == 0 and list(rollout.replan_step) == list(range(0, 200, 5))
+
+
+class DriftPlanner:
+    """Keeps its speed (at least 5 m/s) and slides left at 3 m/s: off the road within seconds."""
+
+    name = "drift"
+
+    def prepare(self, world: ScenarioWorld) -> None:
+        pass
+
+    def plan(self, state: PlannerInput) -> tuple[Plan, PlanTiming]:
+        t = np.arange(1, 13) * 0.5
+        speed = max(5.0, float(np.hypot(*state.ego_velocity)))
+        poses = np.stack([speed * t, 3.0 * t, np.zeros(12)], axis=1)
+        return plan_from_ego_frame(poses, 0.5, *state.ego_pose), PlanTiming()
+
+
+def test_a_plan_that_leaves_the_road_is_corrected_and_counted(city_scenes, city_scenarios):
+    world = first_world(city_scenes, city_scenarios, "us-nv-las-vegas-strip")
+    corrected = roll_out(world, DriftPlanner(), PROTOCOL)
+    free = roll_out(world, DriftPlanner(), NO_CORRECTION)
+    score = {name: nuplan_metrics(r.ego, world.agents, world.expert, world.lanes, world.drivable.union)
+             for name, r in (("corrected", corrected), ("free", free))}
+    assert free.corrections == 0 and score["free"].drivable_area_compliance.score == 0.0
+    assert score["free"].drivable_area_compliance.max_distance_m > 5.0
+    assert corrected.corrections > 0 and corrected.corrections == int((corrected.fraction < 1).sum())
+    assert score["corrected"].drivable_area_compliance.score == 1.0
+    assert score["corrected"].drivable_area_compliance.max_distance_m < 0.3
+
+
+def with_stopped_vehicle(log: SceneLog, x: float, y: float, yaw: float) -> SceneLog:
+    """``log`` with one more track: a parked 5 x 2 m vehicle at (x, y) in every frame."""
+    frames = len(log.frame_timestamp_us)
+    track = len(log.track_token)  # its token sorts last, so its index is the last
+    counts = np.diff(log.box_start)
+    insert_at = log.box_start[1:]  # the end of each frame's rows: the rows stay sorted by track
+
+    def column(values: np.ndarray, value: float | int) -> np.ndarray:
+        return np.insert(values, insert_at, np.full(frames, value, dtype=values.dtype))
+
+    return replace(
+        log, track_token=np.append(log.track_token, "f" * 32), track_category=np.append(log.track_category, "vehicle"),
+        box_start=np.concatenate([[0], np.cumsum(counts + 1)]), box_track=column(log.box_track, track),
+        box_x=column(log.box_x, x), box_y=column(log.box_y, y), box_yaw=column(log.box_yaw, yaw),
+        box_vx=column(log.box_vx, 0.0), box_vy=column(log.box_vy, 0.0), box_length=column(log.box_length, 5.0),
+        box_width=column(log.box_width, 2.0))
+
+
+def test_a_vehicle_in_the_experts_way_is_hit_without_the_correction_and_avoided_with_it(city_scenes, city_scenarios):
+    world = first_world(city_scenes, city_scenarios, "sg-one-north", moving_m=20.0)
+    e = world.expert
+    blocked = replace(world, log=with_stopped_vehicle(world.log, e.x[80], e.y[80], e.yaw[80]))
+    parked = len(blocked.log.track_token) - 1
+    hit = roll_out(blocked, ExpertPlanner(), NO_CORRECTION)
+    collisions = nuplan_metrics(hit.ego, blocked.agents, e, blocked.lanes, blocked.drivable.union).no_ego_at_fault_collisions
+    assert list(collisions.track) == [parked]  # once, though the boxes overlap for many steps
+    assert collisions.kind[0] == CollisionType.STOPPED_TRACK and collisions.at_fault[0]
+    assert collisions.category[0] == "vehicle" and collisions.score == 0.0
+    avoided = roll_out(blocked, ExpertPlanner(), PROTOCOL)
+    scores = nuplan_metrics(avoided.ego, blocked.agents, e, blocked.lanes, blocked.drivable.union)
+    assert parked not in scores.no_ego_at_fault_collisions.track
+    assert avoided.corrections >= 1 and avoided.stops >= 1
+    assert table_iv_metrics(avoided.ego, e).l2_max_m > 0  # it stopped short of the expert's drive
+
+
+def test_the_simulated_log_holds_the_simulated_ego_and_its_velocity(city_scenes, city_scenarios):
+    world = first_world(city_scenes, city_scenarios, "us-ma-boston")
+    frames = world.frames[:4]
+    x, y = world.expert.x[:4] + np.array([0, 1.0, 2.5, 4.0]), world.expert.y[:4] + np.array([0, 0.5, 1.0, 1.5])
+    yaw = world.expert.yaw[:4] + np.array([0, 0.1, 0.2, 0.3])
+    log = simulated_log(world.log, frames, x, y, yaw)
+    assert np.array_equal(log.ego_x[frames], x) and np.array_equal(log.ego_y[frames], y)
+    np.testing.assert_allclose(log.ego_yaw[frames], yaw, atol=1e-12)
+    t = world.log.frame_timestamp_us
+    dt = (t[frames[2]] - t[frames[1]]) / 1e6
+    bvx, bvy = rotate((x[2] - x[1]) / dt, (y[2] - y[1]) / dt, -yaw[2])
+    np.testing.assert_allclose([log.ego_vx[frames[2]], log.ego_vy[frames[2]]], [bvx, bvy], atol=1e-9)
+    between = frames[1] + 1  # 20 Hz lidar, 10 Hz steps: a frame half-way
+    frac = (t[between] - t[frames[1]]) / (t[frames[2]] - t[frames[1]])
+    assert log.ego_x[between] == pytest.approx(x[1] + (x[2] - x[1]) * frac, abs=1e-9)
+    untouched = slice(0, frames[0] + 1), slice(frames[-1] + 1, None)
+    for part in untouched:
+        assert np.array_equal(log.ego_x[part], world.log.ego_x[part])
+
+
+def test_the_draw_is_seeded_and_takes_drives_that_fit_and_do_not_overlap(city_scenes, city_scenarios):
+    config = SimulationConfig(num=6, duration_s=10.0)
+    rows = draw_scenarios(city_scenes, city_scenarios, "test", config, TofgConfig())
+    assert rows == draw_scenarios(city_scenes, city_scenarios, "test", config, TofgConfig())
+    assert rows != draw_scenarios(city_scenes, city_scenarios, "test", replace(config, seed=1), TofgConfig())
+    assert len(rows) == 6
+    for a in rows:
+        for b in rows:
+            if a is not b and a["log"] == b["log"]:
+                assert abs(a["anchor_timestamp_us"] - b["anchor_timestamp_us"]) >= 10e6
+    with pytest.raises(ValueError, match="no scenarios in split 'val'"):
+        draw_scenarios(city_scenes, city_scenarios, "val", config, TofgConfig())
+
+
+def without_timings(record: dict) -> list:
+    """The results with the wall-clock fields removed: what must not depend on the machine."""
+    out = []
+    for result in record["results"]:
+        runs = [{k: v for k, v in run.items() if k != "wall_s"} for run in result["runs"]]
+        for run in runs:
+            run["replans"] = {k: v for k, v in run["replans"].items() if k not in ("build_s", "inference_s")}
+        out.append({**result, "runs": runs})
+    return out
+
+
+def test_runs_are_deterministic_and_the_same_on_one_and_two_workers(city_scenes, city_scenarios, tmp_path):
+    checkpoint = save_run(tmp_path / "run" / "best.pt", "tofg-gat")
+    planners = ("expert", "constant-velocity", "idm", str(checkpoint))
+    config = SimulationConfig(num=2, duration_s=6.0, seed=3)
+    one = simulate(city_scenes, city_scenarios, planners, tmp_path / "one", config=config, workers=1)
+    again = simulate(city_scenes, city_scenarios, planners, tmp_path / "again", config=config, workers=1)
+    two = simulate(city_scenes, city_scenarios, planners, tmp_path / "two", config=config, workers=2)
+    assert without_timings(one) == without_timings(again) == without_timings(two)
+    assert [p["label"] for p in one["planners"]] == ["expert", "constant-velocity", "idm", "tofg-gat (run)"]
+    model_run = one["results"][0]["runs"][3]
+    assert model_run["table_iv"]["l2_max_m"] > 0 and len(model_run["replans"]["step"]) == 12
+    assert all(b > 0 for b in model_run["replans"]["build_s"])  # the TOFG was rebuilt at every replan
+
+
+def test_the_command_writes_the_table_the_record_and_the_picture(city_scenes, city_scenarios, tmp_path):
+    out = tmp_path / "sim"
+    result = CliRunner().invoke(app, ["simulate", "--scenes", str(city_scenes), "--scenarios", str(city_scenarios),
+                                      "--num", "2", "--duration-s", "4", "--planners", "expert,constant-velocity",
+                                      "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    table = (out / "simulate.md").read_text(encoding="utf-8")
+    assert "## Table IV" in table and "| expert | constant-velocity |" in table and "scenario score" in table
+    record = json.loads((out / "simulate.json").read_text(encoding="utf-8"))
+    assert len(record["results"]) == 2 and record["config"]["duration_s"] == 4.0
+    assert record["summary"]["expert"]["table_iv"]["l2_yaw_sum"] == 0.0
+    assert (out / "simulate.png").read_bytes()[:8] == PNG
+    bad = CliRunner().invoke(app, ["simulate", "--scenes", str(city_scenes), "--scenarios", str(city_scenarios),
+                                   "--planners", "expert,teleport", "--out", str(out)])
+    assert bad.exit_code == 2 and "unknown teleport" in bad.output
