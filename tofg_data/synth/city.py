@@ -143,8 +143,13 @@ class City:
 
 def _strip(ref: np.ndarray, normals: np.ndarray, cum: np.ndarray, s0: float, s1: float,
            left_m: float, right_m: float) -> shapely.Polygon:
-    """Polygon between arc lengths s0..s1 and left offsets right_m..left_m of a reference line."""
-    s = np.linspace(s0, s1, 8)
+    """Polygon between arc lengths s0..s1 and left offsets right_m..left_m of a reference line.
+
+    It keeps every vertex of the reference line in between, so on a curved road the strip follows
+    the curve instead of cutting its chords.
+    """
+    inner = cum[(cum > s0) & (cum < s1)]
+    s = np.concatenate([[s0], inner, [s1]])
     pts = np.column_stack([np.interp(s, cum, ref[:, 0]), np.interp(s, cum, ref[:, 1])])
     nrm = np.column_stack([np.interp(s, cum, normals[:, 0]), np.interp(s, cum, normals[:, 1])])
     nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
@@ -245,6 +250,7 @@ def build_city(location: Location, config: CityConfig, rng: np.random.Generator)
         median = 0.15
         road_refs.append((ref, nrm, cum, k * w + median))
         seg_blocks = []
+        curbs = []  # per direction, its curb boundary (the outermost one) in its driving direction
         for direction in (0, 1):  # 0: a -> b, 1: b -> a
             dref = ref if direction == 0 else ref[::-1].copy()
             dnrm = pl.left_normals(dref)
@@ -277,6 +283,7 @@ def build_city(location: Location, config: CityConfig, rng: np.random.Generator)
                 lanes[lane_fids[i]].left = lane_fids[i - 1] if i > 0 else -1
                 lanes[lane_fids[i]].right = lane_fids[i + 1] if i < k - 1 else -1
             outer_l, outer_r = boundaries[b_fids[0]][0], boundaries[b_fids[-1]][0]
+            curbs.append(outer_l if lht else outer_r)
             roadblocks[rb] = Roadblock(rb, False, lane_fids,
                                        shapely.Polygon(np.vstack([outer_l, outer_r[::-1]])),
                                        left_boundary=b_fids[0], right_boundary=b_fids[-1])
@@ -285,8 +292,9 @@ def build_city(location: Location, config: CityConfig, rng: np.random.Generator)
             incoming[end].append(rb)
             seg_blocks.append(rb)
         seg_fid = ids.new("road_segment")
-        road_segments[seg_fid] = (_strip(ref, nrm, cum, 0.0, cum[-1], k * w + median, -(k * w + median)),
-                                  seg_blocks)
+        # the road is the area between its two curbs: built from the very boundary vertices the
+        # lanes are made of, so every lane lies inside it exactly, curves and median included
+        road_segments[seg_fid] = (shapely.Polygon(np.vstack([curbs[0], curbs[1]])), seg_blocks)
         # sidewalks on both sides, 0.5 m off the curb, 3 m wide
         hw = k * w + median
         for side in (1.0, -1.0):
@@ -305,7 +313,8 @@ def build_city(location: Location, config: CityConfig, rng: np.random.Generator)
             control = CONTROL_SIGNAL if rng.random() < config.signalised_fraction else CONTROL_STOP
         else:  # T junctions on the ring: busy, mostly signalised
             control = CONTROL_SIGNAL if rng.random() < 0.8 else CONTROL_STOP
-        # the intersection polygon: hull of the roadblock ends that touch the node
+        # the junction core: hull of the roadblock ends that touch the node (the connectors' curves,
+        # which bulge past it at the corners, are added once they are built)
         ends = []
         for rb in incoming[n]:
             lb, rbd = roadblocks[rb].left_boundary, roadblocks[rb].right_boundary
@@ -313,13 +322,14 @@ def build_city(location: Location, config: CityConfig, rng: np.random.Generator)
         for rb in outgoing[n]:
             lb, rbd = roadblocks[rb].left_boundary, roadblocks[rb].right_boundary
             ends += [boundaries[lb][0][0], boundaries[rbd][0][0]]
-        poly = shapely.convex_hull(shapely.MultiPoint(np.array(ends)))
+        hull = shapely.convex_hull(shapely.MultiPoint(np.array(ends)))
         ifid = ids.new("intersection")
-        inter = Intersection(ifid, n, control, poly, list(incoming[n]))
+        inter = Intersection(ifid, n, control, hull, list(incoming[n]))
         intersections[ifid] = inter
 
         movements = _movements(incoming[n], outgoing[n], lanes, roadblocks, rb_road)
         straight_fed = {rb_out for (_, rb_out), m in movements.items() if m == MOVEMENT_STRAIGHT}
+        junction_parts = [hull]
         for rb_in in incoming[n]:
             lane_in = [lanes[f] for f in roadblocks[rb_in].lanes]
             for f in roadblocks[rb_in].lanes:
@@ -376,6 +386,12 @@ def build_city(location: Location, config: CityConfig, rng: np.random.Generator)
                 poly_rbc = shapely.convex_hull(shapely.union_all([lanes[f].polygon for f in con_fids]))
                 roadblocks[rbc] = Roadblock(rbc, True, con_fids, poly_rbc, from_roadblock=rb_in,
                                             to_roadblock=rb_out, intersection=ifid)
+                junction_parts += [lanes[f].polygon for f in con_fids]
+        # a turn's inner edge cuts the hull's corner chamfer: the junction is the hull plus every
+        # connector, so the drivable area holds each connector whole. Neighbouring connectors of a
+        # bend are not exact offsets of each other, so beyond the hull they can enclose small gaps;
+        # a junction has no islands, so those are filled
+        inter.polygon = shapely.Polygon(shapely.union_all(junction_parts).exterior)
         if control == CONTROL_SIGNAL:
             _plan_signals(inter, lanes, roadblocks, lht, rng)
             for rb_in in incoming[n]:
