@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import shutil
 import signal
@@ -19,6 +20,7 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.data import app
+from tofg_data.ingest import layout
 from tofg_data.ingest import scene_schema as S
 from tofg_data.ingest.ingest_log import FAILED, OK, SKIPPED, STEPS
 from tofg_data.ingest.run import IngestConfig, ingest
@@ -267,3 +269,22 @@ def test_a_map_without_the_layers_no_stage_uses_is_ingested(exact_world, tmp_pat
     con.close()
     summary = ingest([exact_world.logs[0]], maps, tmp_path / "scenes")
     assert not summary.failed and summary.count(OK) == 1
+
+
+def test_a_scenes_folder_from_before_drivable_area_gets_it_on_the_next_run(exact_world, tmp_path):
+    out = tmp_path / "scenes"
+    ingest([exact_world.root], exact_world.maps, out)
+    # what ingest wrote before the table existed: no file, a marker without map_tables_version
+    for marker_path in (out / layout.MARKERS).glob("map.*.json"):
+        marker = json.loads(marker_path.read_text())
+        del marker["map_tables_version"]
+        del marker["rows"]["drivable_area"]
+        marker_path.write_text(json.dumps(marker))
+        (out / layout.MAPS / f"location={marker['map']}" / "drivable_area.parquet").unlink()
+    again = ingest([exact_world.root], exact_world.maps, out)
+    assert [o.status for o in again.outcomes] == [SKIPPED] * len(exact_world.logs)  # logs are not redone
+    for marker_path in (out / layout.MARKERS).glob("map.*.json"):
+        marker = json.loads(marker_path.read_text())
+        assert marker["map_tables_version"] == S.MAP_TABLES_VERSION
+        table = pq.read_table(out / layout.MAPS / f"location={marker['map']}" / "drivable_area.parquet")
+        assert table.num_rows == marker["rows"]["drivable_area"] > 0

@@ -4,7 +4,7 @@ a log.
 ::
 
     scenes/<table>/location=<map name>/log=<log name>/part-0.parquet
-    scenes/maps/location=<map name>/{lanes,roadblocks}.parquet
+    scenes/maps/location=<map name>/{lanes,roadblocks,drivable_area}.parquet
     scenes/_logs/<log name>.json        written last: the log is complete (format, fingerprint, rows, and
                                         the synth.json of a synthetic world, else null)
     scenes/_staging/<log name>.<pid>/   a log being written (ignored by readers: leading underscore)

@@ -80,6 +80,7 @@ def _ingest_map(maps_root: Path, out: Path, map_name: str, force: bool) -> None:
     folder = out / layout.MAPS / f"location={map_name}"
     if marker and Fingerprint.from_json(marker["fingerprint"]).same_content(fp) and \
             marker.get("format_version") == S.INGEST_FORMAT_VERSION and not force and \
+            marker.get("map_tables_version") == S.MAP_TABLES_VERSION and \
             all((folder / f"{t.name}.parquet").is_file() for t in S.MAP_TABLES):
         return
     tables = map_scene_tables(read_map(maps_root, map_name))
@@ -87,7 +88,7 @@ def _ingest_map(maps_root: Path, out: Path, map_name: str, force: bool) -> None:
         with atomic_output(folder / f"{t.name}.parquet") as tmp:
             layout.write_parquet(tables[t.name], tmp, t, fp.text)
     layout.write_atomic_json(layout.marker_path(out, f"map.{map_name}"), {
-        "map": map_name, "format_version": S.INGEST_FORMAT_VERSION,
+        "map": map_name, "format_version": S.INGEST_FORMAT_VERSION, "map_tables_version": S.MAP_TABLES_VERSION,
         "fingerprint": fp.to_json(),
         "rows": {t.name: tables[t.name].num_rows for t in S.MAP_TABLES},
     })

@@ -10,6 +10,9 @@ from dataclasses import dataclass
 import pyarrow as pa
 
 INGEST_FORMAT_VERSION = 1
+# the map tables' own version, in each map's marker: bumping it re-ingests the maps of an existing
+# scenes folder on its next run without redoing its logs (2: drivable_area added)
+MAP_TABLES_VERSION = 2
 METADATA_VERSION_KEY = b"tofg.ingest_format_version"
 METADATA_SCHEMA_KEY = b"tofg.schema"
 METADATA_SOURCE_KEY = b"tofg.source_fingerprint"
@@ -183,4 +186,12 @@ MAP_ROADBLOCKS = SceneTable("roadblocks", "roadblocks and roadblock connectors o
     _c("successor_ids", _LANE_LIST, "", "roadblocks / roadblock connectors that follow"),
     _c("polygon_wkb", pa.binary(), "m", "WKB, UTM"),
 ))
-MAP_TABLES: tuple[SceneTable, ...] = (MAP_LANES, MAP_ROADBLOCKS)
+# the devkit's DRIVABLE_AREA layers (map_api.py ``_initialize_drivable_area``): layer value -> gpkg layer
+DRIVABLE_AREA_LAYERS = {"road_segment": "road_segments", "intersection": "intersections",
+                        "generic_drivable_area": "generic_drivable_areas", "carpark_area": "carpark_areas"}
+MAP_DRIVABLE_AREA = SceneTable("drivable_area", "the polygons whose union is the devkit's DRIVABLE_AREA (lanes are not part of it)", (
+    _c("layer", pa.string(), "", "road_segment / intersection / generic_drivable_area / carpark_area", dictionary=True),
+    _c("id", I64, "", "the polygon's fid in its layer"),
+    _c("polygon_wkb", pa.binary(), "m", "WKB, UTM"),
+))
+MAP_TABLES: tuple[SceneTable, ...] = (MAP_LANES, MAP_ROADBLOCKS, MAP_DRIVABLE_AREA)

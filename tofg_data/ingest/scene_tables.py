@@ -135,7 +135,7 @@ def _csr_lists(indptr: np.ndarray, index: np.ndarray, ids: np.ndarray) -> pa.Lis
 
 
 def map_scene_tables(m: NuPlanMap) -> dict[str, pa.Table]:
-    """The lane graph and roadblocks of one map, geometry as WKB in UTM metres."""
+    """The lane graph, roadblocks and drivable-area polygons of one map, geometry as WKB in UTM metres."""
     lanes, rbs = m.lanes, m.roadblocks
     lane_table = pa.table({
         "id": lanes.id, "is_connector": lanes.is_connector, "roadblock_id": lanes.roadblock_id,
@@ -154,5 +154,12 @@ def map_scene_tables(m: NuPlanMap) -> dict[str, pa.Table]:
         "successor_ids": _csr_lists(rbs.succ_indptr, rbs.succ_index, rbs.id),
         "polygon_wkb": shapely.to_wkb(rbs.polygon),
     })
+    layers = [getattr(m, name) for name in S.DRIVABLE_AREA_LAYERS.values()]
+    area_table = pa.table({
+        "layer": [layer for layer, t in zip(S.DRIVABLE_AREA_LAYERS, layers) for _ in range(len(t.id))],
+        "id": np.concatenate([t.id for t in layers]).astype(np.int64),
+        "polygon_wkb": shapely.to_wkb(np.concatenate([t.geometry for t in layers])),
+    })
     return {"lanes": lane_table.cast(S.MAP_LANES.arrow_schema()),
-            "roadblocks": rb_table.cast(S.MAP_ROADBLOCKS.arrow_schema())}
+            "roadblocks": rb_table.cast(S.MAP_ROADBLOCKS.arrow_schema()),
+            "drivable_area": area_table.cast(S.MAP_DRIVABLE_AREA.arrow_schema())}
