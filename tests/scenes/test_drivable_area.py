@@ -10,8 +10,10 @@ import shapely
 
 from tofg_data.ingest import layout
 from tofg_data.ingest import scene_schema as S
+from tofg_data.ingest.scene_tables import map_scene_tables
 from tofg_data.nuplan.map_reader import read_map
 from tofg_data.scenes.drivable_area import FILE_NAME, DrivableArea
+from tests.nuplan.map_fixtures import INTERSECTION_ID, VEGAS, X0, Y0, make_tiny_map_root
 
 SQUARE = shapely.box(0.0, 0.0, 10.0, 10.0)
 
@@ -102,3 +104,17 @@ def test_a_damaged_table_is_a_value_error_naming_the_file(tmp_path, damage):
         _write(tmp_path, "us-ma-boston", good.set_column(2, "polygon_wkb", pa.array([b"\x01\x03garbage"])))
     with pytest.raises(ValueError, match=FILE_NAME):
         DrivableArea.read(tmp_path, "us-ma-boston")
+
+
+def test_the_table_of_a_hand_made_map_has_one_row_per_polygon_of_the_four_layers(tmp_path):
+    maps = make_tiny_map_root(tmp_path / "maps")
+    table = map_scene_tables(read_map(maps, VEGAS.map_name))["drivable_area"]
+    _write(tmp_path / "scenes", VEGAS.map_name, table)
+    area = DrivableArea.read(tmp_path / "scenes", VEGAS.map_name)
+    assert sorted(zip(area.layer.tolist(), area.id.tolist())) == [
+        ("carpark_area", 5200), ("generic_drivable_area", 5300), ("intersection", INTERSECTION_ID),
+        ("road_segment", 5400), ("road_segment", 5401)]
+    # in the generic drivable area (y 0..7); 3 m north of it; on the walkway, 1 m north of the road
+    x = X0 + np.array([225.0, 225.0, 50.0])
+    y = Y0 + np.array([3.0, 10.0, 8.0])
+    np.testing.assert_allclose(area.distance_outside_m(x, y), [0.0, 3.0, 1.0], atol=1e-6)
