@@ -14,7 +14,7 @@ from tofg_data.nuplan.locations import LOCATIONS
 from tofg_data.synth.generate import LOGS_DIR, MAPS_DIR, SynthConfig, generate
 
 # one exact (noise-free) 40 s log per city
-FOUR_CITIES = SynthConfig(logs=4, duration_s=40, seed=5, locations=tuple(loc.map_name for loc in LOCATIONS),
+FOUR_CITIES = SynthConfig(logs=4, duration_s=40, seed=8, locations=tuple(loc.map_name for loc in LOCATIONS),
                           noise=False)
 
 

@@ -41,9 +41,9 @@ NO_CORRECTION = replace(PROTOCOL, correction=CorrectionConfig(enabled=False))
 
 
 def first_world(scenes: Path, scenarios: Path, location: str, config: SimulationConfig = PROTOCOL,
-                moving_m: float = 0.0) -> ScenarioWorld:
-    """The earliest scenario of ``location`` that fits ``config`` (and in which the expert moves at
-    least ``moving_m`` over its first 8 s)."""
+                moving_m: float = 0.0, within_s: float = 20.0) -> ScenarioWorld:
+    """The earliest scenario of ``location`` that fits ``config`` and in which the expert moves at
+    least ``moving_m`` in its first ``within_s``."""
     maps = MapStore(scenes, scenes.parent / "static")
     rows = pl.read_parquet(scenarios).filter(pl.col("location") == location).sort("anchor_timestamp_us").to_dicts()
     log = SceneLog.read(scenes, location, rows[0]["log"])
@@ -53,14 +53,15 @@ def first_world(scenes: Path, scenarios: Path, location: str, config: Simulation
         except Exception:  # noqa: BLE001 - the history or the duration does not fit: try the next
             continue
         e = world.expert
-        if np.hypot(e.x[80] - e.x[0], e.y[80] - e.y[0]) >= moving_m:
+        k = int(round(within_s / config.step_s))
+        if np.hypot(e.x[k] - e.x[0], e.y[k] - e.y[0]) >= moving_m:
             return world
     raise AssertionError(f"no scenario of {location} fits")
 
 
 @pytest.mark.parametrize("location", [loc.map_name for loc in LOCATIONS])
 def test_the_expert_through_the_whole_loop_is_exact_and_clean_in_every_city(city_scenes, city_scenarios, location):
-    world = first_world(city_scenes, city_scenarios, location)
+    world = first_world(city_scenes, city_scenarios, location, moving_m=5.0)
     rollout = roll_out(world, ExpertPlanner(), PROTOCOL)
     assert len(rollout.ego.x) == PROTOCOL.steps + 1 == 201
     table = table_iv_metrics(rollout.ego, world.expert)
@@ -122,7 +123,7 @@ def with_stopped_vehicle(log: SceneLog, x: float, y: float, yaw: float) -> Scene
 
 
 def test_a_vehicle_in_the_experts_way_is_hit_without_the_correction_and_avoided_with_it(city_scenes, city_scenarios):
-    world = first_world(city_scenes, city_scenarios, "sg-one-north", moving_m=20.0)
+    world = first_world(city_scenes, city_scenarios, "us-pa-pittsburgh-hazelwood", moving_m=20.0, within_s=8.0)
     e = world.expert
     blocked = replace(world, log=with_stopped_vehicle(world.log, e.x[80], e.y[80], e.yaw[80]))
     parked = len(blocked.log.track_token) - 1

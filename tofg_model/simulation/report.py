@@ -159,7 +159,7 @@ def write_outputs(record: dict, out: Path, maps: MapStore) -> SimulationOutputs:
     out.mkdir(parents=True, exist_ok=True)
     data = {**record, "summary": summary(record)}
     json_path, md_path = out / "simulate.json", out / "simulate.md"
-    write_text_atomic(json_path, json.dumps(_finite(data), indent=1, allow_nan=False) + "\n")
+    write_text_atomic(json_path, json.dumps(data, indent=1, allow_nan=False) + "\n")
     write_text_atomic(md_path, markdown(record))
     picture = None
     first = next((r for r in record["results"] if "runs" in r), None)
@@ -170,13 +170,3 @@ def write_outputs(record: dict, out: Path, maps: MapStore) -> SimulationOutputs:
             picture = path
     return SimulationOutputs(json_path, md_path, picture)
 
-
-def _finite(value: object) -> object:
-    """JSON has no NaN or infinity: such floats are written as null."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_finite(v) for v in value]
-    return value
