@@ -46,6 +46,13 @@ demo: $(STAMP)
 	$(LOG) $(VENV)/bin/tofg-model evaluate --shards $(DEMO)/shards_random --model constant-velocity --split test
 	$(LOG) $(VENV)/bin/tofg-model compare --shards $(DEMO)/shards_random --models paper --budget smoke \
 		--out $(DEMO)/compare
+	# closed loop (Table IV): the demo checkpoint against the expert and constant velocity on a few test drives, and its
+	# attention on a test sample (Fig. 5)
+	$(LOG) $(VENV)/bin/tofg-model simulate --scenes $(DEMO)/scenes --scenarios $(DEMO)/random.parquet --split test \
+		--checkpoint $(DEMO)/runs/fast/best.pt --planners expert,constant-velocity --num 3 --duration-s 10 --workers 2 \
+		--out $(DEMO)/simulate
+	$(LOG) $(VENV)/bin/tofg-model attention --checkpoint $(DEMO)/runs/fast/best.pt --shards $(DEMO)/shards_random \
+		--sample 0 --top 5 --out $(DEMO)/attention.png
 	$(VENV)/bin/tofg-model report $(DEMO)
 
 # the paper's Tables I and III end to end on a synthetic world (tofg_model/reproduce.py); BUDGET=cpu|paper|smoke.

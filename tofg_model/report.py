@@ -22,7 +22,7 @@ PICTURES = (
     ("Closed-loop run (`tofg-model simulate`)", "**/simulate.png"),
     ("TOFG-GAT's attention (`tofg-model attention`)", "**/att*.png"),
 )
-TABLES = ("compare/compare.md",)
+TABLES = ("compare/compare.md", "simulate/simulate.md")
 
 
 def _commands(folder: Path) -> list[str]:
@@ -50,7 +50,7 @@ def write_report(folder: Path) -> Path:
     folder = Path(folder)
     lines = [f"# {folder.name}: what `make demo` made", "",
              "Every stage on a synthetic nuPlan world: synth -> ingest -> mine -> split -> build -> train -> "
-             "evaluate -> compare. The commands are at the end.", ""]
+             "evaluate -> compare -> simulate -> attention. The commands are at the end.", ""]
     missing = []
     for caption, pattern in PICTURES:
         found = sorted(folder.glob(pattern))

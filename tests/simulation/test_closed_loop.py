@@ -13,14 +13,20 @@ from pathlib import Path
 import numpy as np
 import polars as pl
 import pytest
+import torch
 from typer.testing import CliRunner
 
 from cli.model import app
+from tests.model.conftest import TINY_CONFIGS
 from tests.model.test_attention import save_run
+from tests.model.test_dataset import FAST
 from tofg_data.nuplan.locations import LOCATIONS
 from tofg_data.scenes.scene_log import SceneLog
+from tofg_data.tofg.build import build_tofg
 from tofg_data.tofg.config import TofgConfig
 from tofg_data.tofg.geometry import rotate
+from tofg_model.data import collate
+from tofg_model.models import MODELS, REFERENCES, TOFG_READERS, build_model
 from tofg_model.simulation.config import CorrectionConfig, SimulationConfig
 from tofg_model.simulation.ego_log import simulated_log
 from tofg_model.simulation.maps import MapStore
@@ -28,6 +34,7 @@ from tofg_model.simulation.nuplan_metrics import nuplan_metrics
 from tofg_model.simulation.nuplan_metrics.collisions import CollisionType
 from tofg_model.simulation.plan import Plan, plan_from_ego_frame
 from tofg_model.simulation.planners.base import PlannerInput, PlanTiming
+from tofg_model.simulation.planners.constant_velocity import ConstantVelocityPlanner
 from tofg_model.simulation.planners.expert import ExpertPlanner
 from tofg_model.simulation.planning_metrics import table_iv_metrics
 from tofg_model.simulation.rollout import roll_out
@@ -80,6 +87,7 @@ class DriftPlanner:
     """Keeps its speed (at least 5 m/s) and slides left at 3 m/s: off the road within seconds."""
 
     name = "drift"
+    corrected = True
 
     def prepare(self, world: ScenarioWorld) -> None:
         pass
@@ -100,6 +108,7 @@ def test_a_plan_that_leaves_the_road_is_corrected_and_counted(city_scenes, city_
     assert free.corrections == 0 and score["free"].drivable_area_compliance.score == 0.0
     assert score["free"].drivable_area_compliance.max_distance_m > 5.0
     assert corrected.corrections > 0 and corrected.corrections == int((corrected.fraction < 1).sum())
+    assert "road" in set(corrected.reason) and set(free.reason) == {""}
     assert score["corrected"].drivable_area_compliance.score == 1.0
     assert score["corrected"].drivable_area_compliance.max_distance_m < 0.3
 
@@ -122,21 +131,30 @@ def with_stopped_vehicle(log: SceneLog, x: float, y: float, yaw: float) -> Scene
         box_width=column(log.box_width, 2.0))
 
 
-def test_a_vehicle_in_the_experts_way_is_hit_without_the_correction_and_avoided_with_it(city_scenes, city_scenarios):
+def test_a_vehicle_in_the_way_is_hit_without_the_correction_and_avoided_with_it(city_scenes, city_scenarios):
     world = first_world(city_scenes, city_scenarios, "us-pa-pittsburgh-hazelwood", moving_m=20.0, within_s=8.0)
     e = world.expert
-    blocked = replace(world, log=with_stopped_vehicle(world.log, e.x[80], e.y[80], e.yaw[80]))
+    ahead = 25.0  # m straight ahead of the start, where constant velocity drives
+    blocked = replace(world, log=with_stopped_vehicle(world.log, e.x[0] + ahead * np.cos(e.yaw[0]),
+                                                      e.y[0] + ahead * np.sin(e.yaw[0]), e.yaw[0]))
     parked = len(blocked.log.track_token) - 1
-    hit = roll_out(blocked, ExpertPlanner(), NO_CORRECTION)
-    collisions = nuplan_metrics(hit.ego, blocked.agents, e, blocked.lanes, blocked.drivable.union).no_ego_at_fault_collisions
-    assert list(collisions.track) == [parked]  # once, though the boxes overlap for many steps
-    assert collisions.kind[0] == CollisionType.STOPPED_TRACK and collisions.at_fault[0]
-    assert collisions.category[0] == "vehicle" and collisions.score == 0.0
-    avoided = roll_out(blocked, ExpertPlanner(), PROTOCOL)
-    scores = nuplan_metrics(avoided.ego, blocked.agents, e, blocked.lanes, blocked.drivable.union)
-    assert parked not in scores.no_ego_at_fault_collisions.track
-    assert avoided.corrections >= 1 and avoided.stops >= 1
-    assert table_iv_metrics(avoided.ego, e).l2_max_m > 0  # it stopped short of the expert's drive
+
+    def collisions(config: SimulationConfig):
+        rollout = roll_out(blocked, ConstantVelocityPlanner(), config)
+        scores = nuplan_metrics(rollout.ego, blocked.agents, e, blocked.lanes, blocked.drivable.union)
+        return rollout, scores.no_ego_at_fault_collisions
+
+    hit, without = collisions(NO_CORRECTION)
+    # the first thing it hits, once though the boxes overlap for many steps (then it drives on into others)
+    assert without.track[0] == parked and list(without.track).count(parked) == 1
+    assert without.kind[0] == CollisionType.STOPPED_TRACK and without.at_fault[0]
+    assert without.category[0] == "vehicle" and without.score == 0.0 and hit.corrections == 0
+    avoided, corrected = collisions(PROTOCOL)
+    assert parked not in corrected.track
+    assert avoided.stops >= 1 and "agent" in set(avoided.reason)
+    # the expert is the log: never corrected, so it drives into the parked car
+    expert = roll_out(blocked, ExpertPlanner(), PROTOCOL)
+    assert expert.corrections == 0 and table_iv_metrics(expert.ego, e).l2_max_m == 0.0
 
 
 def test_the_simulated_log_holds_the_simulated_ego_and_its_velocity(city_scenes, city_scenarios):
@@ -171,6 +189,21 @@ def test_the_draw_is_seeded_and_takes_drives_that_fit_and_do_not_overlap(city_sc
                 assert abs(a["anchor_timestamp_us"] - b["anchor_timestamp_us"]) >= 10e6
     with pytest.raises(ValueError, match="no scenarios in split 'val'"):
         draw_scenarios(city_scenes, city_scenarios, "val", config, TofgConfig())
+
+
+@pytest.mark.parametrize("name", sorted((set(MODELS) | set(REFERENCES)) - TOFG_READERS))
+def test_a_model_that_does_not_read_the_tofg_predicts_the_same_without_it(city_scenes, city_scenarios, name):
+    """What lets closed loop skip the TOFG rebuild for the baselines."""
+    world = first_world(city_scenes, city_scenarios, "sg-one-north")
+    static = MapStore(city_scenes, city_scenes.parent / "static").static("sg-one-north", FAST)
+    frame = int(world.frames[10])
+    full = build_tofg(static, world.log, frame, FAST)
+    bare = build_tofg(static, world.log, frame, FAST, with_graph=False)
+    assert len(bare["node_features"]) == 0 < len(full["node_features"])
+    torch.manual_seed(0)
+    model = build_model(name, TINY_CONFIGS.get(name)).eval()
+    with torch.inference_mode():
+        assert torch.equal(model(collate([full])), model(collate([bare])))
 
 
 def without_timings(record: dict) -> list:

@@ -27,11 +27,13 @@ from tofg_data.tofg.traffic_lights import light_one_hot
 
 
 def build_tofg(static: StaticMap, log: SceneLog, anchor_frame: int, config: TofgConfig,
-               kind: str = "", with_future: bool = True) -> dict[str, np.ndarray]:
+               kind: str = "", with_future: bool = True, with_graph: bool = True) -> dict[str, np.ndarray]:
     """The sample anchored at lidar frame ``anchor_frame`` of ``log``: the tensors of
     ``sample.TENSORS``, in that order. Raises SampleError when the scenario cannot be built.
-    ``with_future=False`` (closed-loop planning, where the future is what is being planned) leaves
-    the target NaN instead of reading the log's future."""
+    Closed-loop planning builds only what its planner reads: ``with_future=False`` (the future is
+    what is being planned) leaves the target NaN instead of reading the log's future, and
+    ``with_graph=False`` (a baseline, which reads only the agent histories and the lane graph)
+    leaves the TOFG empty: no nodes, edges or ego nodes."""
     if not 0 <= anchor_frame < len(log.frame_timestamp_us):
         raise SampleError(f"log {log.log}: anchor frame {anchor_frame} is outside the log")
     origin = origin_of(log, anchor_frame)
@@ -41,7 +43,21 @@ def build_tofg(static: StaticMap, log: SceneLog, anchor_frame: int, config: Tofg
     scene = log.frame_scene[anchor_frame]
     route = log.scene_route[scene] if scene >= 0 else np.zeros(0, dtype=np.int64)
     occupant_track = occupant_tracks(log, config)
+    sample = (occupancy_graph(static, log, frames, origin, route, occupant_track, config) if with_graph else {
+        "node_features": np.zeros((0, len(NODE_FEATURES)), dtype=np.float32),
+        "edge_index": np.zeros((2, 0), dtype=np.int32), "edge_type": np.zeros(0, dtype=np.uint8),
+        "ego_nodes": np.zeros(0, dtype=np.int32)})
+    history, valid = agent_histories(log, frames, origin, occupant_track, config)
+    sample.update({"target": target, "agent_history": history, "agent_valid": valid})
+    sample.update(lane_graph(static.lane_graph, log, anchor_frame, origin, route, config.map_radius_m))
+    sample["provenance"] = encode_provenance(log=log.log, anchor_token=str(log.frame_token[anchor_frame]),
+                                             anchor_timestamp_us=origin.timestamp_us, location=log.location, kind=kind)
+    return sample
 
+
+def occupancy_graph(static: StaticMap, log: SceneLog, frames: np.ndarray, origin: Origin, route: np.ndarray,
+                    occupant_track: np.ndarray, config: TofgConfig) -> dict[str, np.ndarray]:
+    """The TOFG proper of the history ``frames``: node features, edges and the ego's current nodes."""
     graph = static.segments
     crop = graph.crop(origin.x, origin.y, config.map_radius_m)
     seg, n_nodes, t_frames = graph.segments, len(crop.nodes), len(frames)
@@ -70,18 +86,9 @@ def build_tofg(static: StaticMap, log: SceneLog, anchor_frame: int, config: Tofg
     temporal = (np.concatenate(temporal_src), np.concatenate(temporal_dst))
     interact = interaction_edges(owner, occ, mx, my, config.interaction_radius_m)
     ego_nodes = (t_frames - 1) * n_nodes + np.flatnonzero(features[-1, :, FEATURE["occupant_is_ego"]] > 0)
-
     edge_index, edge_type = _assemble_edges(crop, n_nodes, t_frames, interact, temporal)
-    history, valid = agent_histories(log, frames, origin, occupant_track, config)
-    sample = {
-        "node_features": features.reshape(t_frames * n_nodes, len(NODE_FEATURES)).astype(np.float32),
-        "edge_index": edge_index, "edge_type": edge_type, "ego_nodes": ego_nodes.astype(np.int32),
-        "target": target, "agent_history": history, "agent_valid": valid,
-    }
-    sample.update(lane_graph(static.lane_graph, log, anchor_frame, origin, route, config.map_radius_m))
-    sample["provenance"] = encode_provenance(log=log.log, anchor_token=str(log.frame_token[anchor_frame]),
-                                             anchor_timestamp_us=origin.timestamp_us, location=log.location, kind=kind)
-    return sample
+    return {"node_features": features.reshape(t_frames * n_nodes, len(NODE_FEATURES)).astype(np.float32),
+            "edge_index": edge_index, "edge_type": edge_type, "ego_nodes": ego_nodes.astype(np.int32)}
 
 
 def future_targets(log: SceneLog, origin: Origin, config: TofgConfig) -> np.ndarray:

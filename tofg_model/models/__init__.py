@@ -46,6 +46,12 @@ MODELS: dict[str, Callable[[dict | None], nn.Module]] = {
 }
 
 
+# the models whose forward reads the TOFG tensors (node features, edges, ego nodes); every other model
+# and reference predictor reads only the agent histories and the coarse lane graph, so closed loop
+# rebuilds only those for them (``build_tofg(with_graph=False)``)
+TOFG_READERS = frozenset({"tofg-gat"})
+
+
 def _reference(name: str) -> Callable[[dict | None], nn.Module]:
     def build(config: dict | None) -> nn.Module:
         from tofg_model.models.reference import build_reference

@@ -2,12 +2,14 @@
 
 Defined here: before the ego moves along a plan to the next replan, the steps it would take are
 checked. They are unsafe if at some step the ego's box overlaps a logged box (any category) that
-it does not already overlap now, or a corner of the box lies ``drivable_tolerance_m`` or more
-outside the drivable area (nuPlan's compliance threshold) and farther than it lies now (so an ego already outside may still
-drive back). Unsafe steps are shortened along the plan: the ego covers the fraction ``a`` of the
+it would not overlap by staying where it is (an agent that drives into a standing ego is not
+avoided by moving less) and does not overlap now, or a corner of the box lies
+``drivable_tolerance_m`` or more outside the drivable area (nuPlan's compliance threshold) and
+farther than it lies now (so an ego already outside may still drive back). Unsafe steps are shortened along the plan: the ego covers the fraction ``a`` of the
 planned motion (the plan evaluated at ``a`` times the elapsed time), for each ``a`` of
 ``CorrectionConfig.fractions`` in turn, and the first safe one is taken; the last, 0, is a stop.
-A correction fires when the fraction taken is below 1; a stop is counted apart.
+A correction fires when the fraction taken is below 1, for the reason the full step was refused
+("agent", "road" or both); a stop is counted apart. The expert, the log itself, is never corrected.
 """
 
 from __future__ import annotations
@@ -29,27 +31,33 @@ class Corrected:
     y: np.ndarray
     yaw: np.ndarray
     fraction: float  # of the planned motion taken (1: as planned, 0: stopped)
+    reason: str  # why the plan as made was refused: "", "agent", "road" or "agent+road"
 
 
 def follow(plan: Plan, world: ScenarioWorld, step: int, steps: int, config: CorrectionConfig) -> Corrected:
-    """The ego's poses at steps ``step + 1 .. step + steps`` along ``plan`` (made at ``step``),
-    corrected if ``config.enabled``."""
+    """The ego's poses at steps ``step + 1 .. step + steps`` along ``plan`` (made at ``step``, whose
+    pose at 0 is the ego's), corrected if ``config.enabled``."""
     t = world.time_s
     elapsed = t[step + 1:step + steps + 1] - t[step]
     if not config.enabled:
-        return Corrected(*plan.pose_at(elapsed), fraction=1.0)
-    now = plan.pose_at(np.zeros(1))
-    frames = world.frames[step:step + steps + 1]
-    checker = _Checker(world, frames, *now)
+        return Corrected(*plan.pose_at(elapsed), fraction=1.0, reason="")
+    checker = _Checker(world, world.frames[step:step + steps + 1], *plan.pose_at(np.zeros(1)))
+    reason = ""
     for fraction in config.fractions:
         x, y, yaw = plan.pose_at(fraction * elapsed)
-        if fraction == 0.0 or checker.safe(x, y, yaw, config.drivable_tolerance_m):
-            return Corrected(x, y, yaw, fraction)
+        if fraction == 0.0:
+            return Corrected(x, y, yaw, fraction, reason)
+        unsafe = checker.unsafe(x, y, yaw, config.drivable_tolerance_m)
+        if not unsafe:
+            return Corrected(x, y, yaw, fraction, reason)
+        reason = reason or unsafe
     raise AssertionError("unreachable: the fractions end with a stop")
 
 
 class _Checker:
-    """The boxes of the frames ahead in one STRtree, and what the ego overlaps now."""
+    """The boxes of the frames ahead in one STRtree; per step, the tracks the ego would overlap if
+    it stayed where it is (moving less cannot avoid those: they come to it); how far out the ego's
+    corners are now."""
 
     def __init__(self, world: ScenarioWorld, frames: np.ndarray, x0: np.ndarray, y0: np.ndarray,
                  yaw0: np.ndarray) -> None:
@@ -63,16 +71,17 @@ class _Checker:
         self.drivable = world.drivable
         corners = ego_corners_at(x0, y0, yaw0)[0]
         self.outside_now_m = float(self.drivable.distance_outside_m(corners[:, 0], corners[:, 1]).max())
-        ego_now = polygons(corners[None])[0]
-        hit = self.tree.query(ego_now, predicate="intersects")
-        self.overlapped = set(self.track[hit[self.step[hit] == 0]].tolist())
+        box = self.tree.query(polygons(corners[None])[0], predicate="intersects")
+        self.staying = set(zip(self.step[box].tolist(), self.track[box].tolist()))
+        self.touching_now = set(self.track[box[self.step[box] == 0]].tolist())  # moving off one is fine
 
-    def safe(self, x: np.ndarray, y: np.ndarray, yaw: np.ndarray, tolerance_m: float) -> bool:
+    def unsafe(self, x: np.ndarray, y: np.ndarray, yaw: np.ndarray, tolerance_m: float) -> str:
+        """Why these poses (steps 1, 2, ... ahead) are unsafe: "agent", "road", both, or ""."""
         corners = ego_corners_at(x, y, yaw)
-        outside = self.drivable.distance_outside_m(corners[..., 0].ravel(), corners[..., 1].ravel())
-        worst = float(outside.max())
-        if worst >= tolerance_m and worst > self.outside_now_m:  # ">=": the compliance metric's own test
-            return False
+        outside = float(self.drivable.distance_outside_m(corners[..., 0].ravel(), corners[..., 1].ravel()).max())
+        road = outside >= tolerance_m and outside > self.outside_now_m  # ">=": the compliance metric's own test
         ego_i, box = self.tree.query(polygons(corners), predicate="intersects")
-        same_step = self.step[box] == ego_i + 1
-        return not any(t not in self.overlapped for t in self.track[box[same_step]].tolist())
+        at = self.step[box] == ego_i + 1
+        agent = any(hit not in self.staying and hit[1] not in self.touching_now
+                    for hit in zip(self.step[box[at]].tolist(), self.track[box[at]].tolist()))
+        return "+".join(name for name, bad in (("agent", agent), ("road", road)) if bad)

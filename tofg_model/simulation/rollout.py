@@ -4,7 +4,7 @@ past, follow the plan perfectly (corrected if unsafe) to the next replan, record
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -24,6 +24,7 @@ class Rollout:
     ego: EgoTrace
     replan_step: np.ndarray  # (R,)
     fraction: np.ndarray  # (R,)
+    reason: tuple[str, ...]  # (R,) why a correction fired: "agent", "road", "agent+road"; "" if none
     build_s: np.ndarray  # (R,)
     inference_s: np.ndarray  # (R,)
 
@@ -45,14 +46,17 @@ def roll_out(world: ScenarioWorld, planner: Planner, config: SimulationConfig,
     x[0], y[0], yaw[0] = expert.x[0], expert.y[0], expert.yaw[0]
     replans = list(range(0, steps, every))
     fraction, build_s, inference_s = np.ones(len(replans)), np.zeros(len(replans)), np.zeros(len(replans))
+    reasons = []
+    correction = config.correction if planner.corrected else replace(config.correction, enabled=False)
     for r, k in enumerate(replans):
         log = simulated_log(world.log, world.frames[:k + 1], x[:k + 1], y[:k + 1], yaw[:k + 1])
         plan, timing = planner.plan(PlannerInput(world=world, step=k, log=log))
         n = min(every, steps - k)
-        moved = follow(plan, world, k, n, config.correction)
+        moved = follow(plan, world, k, n, correction)
         x[k + 1:k + n + 1], y[k + 1:k + n + 1], yaw[k + 1:k + n + 1] = moved.x, moved.y, moved.yaw
         fraction[r], build_s[r], inference_s[r] = moved.fraction, timing.build_s, timing.inference_s
+        reasons.append(moved.reason)
         if on_replan is not None:
             on_replan(r + 1, len(replans))
     return Rollout(ego=EgoTrace(time_s=world.time_s, x=x, y=y, yaw=yaw), replan_step=np.array(replans),
-                   fraction=fraction, build_s=build_s, inference_s=inference_s)
+                   fraction=fraction, reason=tuple(reasons), build_s=build_s, inference_s=inference_s)

@@ -54,12 +54,13 @@ def make_planner(spec: str, maps: MapStore) -> Planner:
     return ModelPlanner(Path(spec), maps)
 
 
-def planner_label(spec: str) -> str:
-    """How tables name a planner: its name, or a checkpoint's model and run folder."""
-    if spec in REFERENCE_PLANNERS:
-        return spec
-    saved = load_checkpoint(Path(spec))
-    return f"{saved['model']['name']} ({Path(spec).parent.name})"
+def planner_labels(specs: tuple[str, ...]) -> dict[str, str]:
+    """How tables name each planner: its name, or a checkpoint's model and run folder (its whole
+    path where two would read the same)."""
+    labels = {spec: spec if spec in REFERENCE_PLANNERS else
+              f"{load_checkpoint(Path(spec))['model']['name']} ({Path(spec).parent.name})" for spec in specs}
+    repeated = {label for label in labels.values() if list(labels.values()).count(label) > 1}
+    return {spec: f"{label.split(' (')[0]} ({spec})" if label in repeated else label for spec, label in labels.items()}
 
 
 def run_scenario(job: ScenarioJob) -> dict:
@@ -89,6 +90,7 @@ def run_scenario(job: ScenarioJob) -> dict:
             "nuplan": scores.to_dict(), "corrections": rollout.corrections, "stops": rollout.stops,
             "wall_s": wall_s, "simulated_s": float(world.time_s[-1]),
             "replans": {"step": rollout.replan_step.tolist(), "fraction": rollout.fraction.tolist(),
+                        "reason": list(rollout.reason),
                         "build_s": rollout.build_s.tolist(), "inference_s": rollout.inference_s.tolist()},
             "ego": {"time_s": rollout.ego.time_s.tolist(), "x": rollout.ego.x.tolist(), "y": rollout.ego.y.tolist(),
                     "yaw": rollout.ego.yaw.tolist()},
@@ -132,7 +134,7 @@ def simulate(scenes: Path, scenarios: Path, planners: tuple[str, ...], out: Path
     cache_dir = Path(cache_dir) if cache_dir else out / "_static"
     if not planners:
         raise ValueError("no planners: name reference planners and / or checkpoints")
-    labels = {spec: planner_label(spec) for spec in planners}
+    labels = planner_labels(tuple(planners))
     tofgs = {spec: TofgConfig.from_dict(load_checkpoint(Path(spec))["data"]["tofg"]) for spec in planners
              if spec not in REFERENCE_PLANNERS}
     history = next(iter(tofgs.values()), TofgConfig())

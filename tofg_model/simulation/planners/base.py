@@ -49,6 +49,7 @@ class PlanTiming:
 
 class Planner(Protocol):
     name: str
+    corrected: bool  # whether the auto-correction applies (all but the expert, which is the log)
 
     def prepare(self, world: ScenarioWorld) -> None:
         """Load what the scenario needs before the clock runs (a static map), so that replan

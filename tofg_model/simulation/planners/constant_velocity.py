@@ -24,6 +24,7 @@ def constant_velocity_poses(vx: float, vy: float, steps: int, step_s: float) -> 
 
 class ConstantVelocityPlanner:
     name = "constant-velocity"
+    corrected = True
 
     def prepare(self, world: ScenarioWorld) -> None:
         pass

@@ -50,6 +50,7 @@ class IdmConfig:
 
 class IdmPlanner:
     name = "idm"
+    corrected = True
 
     def __init__(self, config: IdmConfig = IdmConfig()) -> None:
         self.config = config

@@ -1,6 +1,7 @@
-"""A trained checkpoint as a planner: at every replan the TOFG (and every baseline's inputs) is
-rebuilt from the simulated log by ``build_tofg``, with the TOFG configuration the model was
-trained on and the static map of ``build``, then the model predicts 12 poses (0.5 s apart)."""
+"""A trained checkpoint as a planner: at every replan its inputs are rebuilt from the simulated log
+by ``build_tofg``, with the TOFG configuration the model was trained on and the static map of
+``build`` (the TOFG itself only for a model that reads it: ``TOFG_READERS``), then the model
+predicts 12 poses (0.5 s apart)."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ from tofg_data.tofg.build import build_tofg
 from tofg_data.tofg.config import TofgConfig
 from tofg_model.checkpoint import load_checkpoint, model_from_checkpoint
 from tofg_model.data.batch import collate
+from tofg_model.models import TOFG_READERS
 from tofg_model.models.kinematic import FUTURE_STEP_S
 from tofg_model.simulation.plan import Plan, plan_from_ego_frame
 from tofg_model.simulation.planners.base import PlannerInput, PlanTiming
@@ -22,6 +24,8 @@ from tofg_model.simulation.maps import MapStore
 
 class ModelPlanner:
     """``name``: how tables label it (default: the model's name and the checkpoint's folder)."""
+
+    corrected = True
 
     def __init__(self, checkpoint: Path, maps: MapStore, name: str | None = None) -> None:
         saved = load_checkpoint(checkpoint)
@@ -37,7 +41,8 @@ class ModelPlanner:
     def plan(self, state: PlannerInput) -> tuple[Plan, PlanTiming]:
         start = time.perf_counter()
         static = self.maps.static(state.world.log.location, self.tofg)
-        sample = build_tofg(static, state.log, state.frame, self.tofg, kind="closed-loop", with_future=False)
+        sample = build_tofg(static, state.log, state.frame, self.tofg, kind="closed-loop", with_future=False,
+                            with_graph=self.model_name in TOFG_READERS)
         batch = collate([sample])
         built = time.perf_counter()
         with torch.inference_mode():
