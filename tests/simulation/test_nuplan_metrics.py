@@ -16,10 +16,12 @@ from tofg_model.simulation.nuplan_metrics.collisions import CollisionType, no_eg
 from tofg_model.simulation.nuplan_metrics.comfort import ego_is_comfortable
 from tofg_model.simulation.nuplan_metrics.drivable_area import drivable_area_compliance
 from tofg_model.simulation.nuplan_metrics.driving_direction import driving_direction_compliance
+from tofg_model.simulation.nuplan_metrics.kinematics import ego_kinematics
 from tofg_model.simulation.nuplan_metrics.lanes import in_one_lane, route_rows
 from tofg_model.simulation.nuplan_metrics.progress import ego_progress_along_expert_route
 from tofg_model.simulation.nuplan_metrics.speed_limit import speed_limit_compliance
 from tofg_model.simulation.nuplan_metrics.time_to_collision import time_to_collision_within_bound
+from tofg_model.simulation.nuplan_metrics.trace import EgoTrace
 
 NONE = agents([])
 EXPERT = ego_drive(lambda t: 5.0 + 8.0 * t)  # 8 m/s along lane 0 into its successor: 160 m
@@ -130,10 +132,27 @@ def test_speed_limit_twelve_on_ten():
 
 def test_harsh_brake_is_uncomfortable():
     ego = ego_drive(lambda t: 5.0 + np.where(t < 5 / 3, 10.0 * t - 3.0 * t**2, 25.0 / 3))
+    # the quadratic fits are exact on the -6 m/s^2 stretch away from the stop; at the stop the
+    # devkit's order-2 filter rings, so the minimum lies a little below -6
+    assert ego_kinematics(ego).lon_accel_mps2[:9] == pytest.approx(np.full(9, -6.0))
     comfort = ego_is_comfortable(ego)
-    assert comfort.min_lon_accel_mps2 == pytest.approx(-6.0)
+    assert -6.2 < comfort.min_lon_accel_mps2 < -6.0
     assert comfort.score == 0.0
     assert ego_is_comfortable(EXPERT).score == 1.0
+
+
+def test_localisation_noise_is_smoothed_away():
+    # 8 m/s straight, rear axle jittered by 2 cm (x and y): the devkit's Savitzky-Golay chain
+    # finds it comfortable, plain differences would not
+    rng = np.random.default_rng(7)
+    ego = EgoTrace(time_s=EXPERT.time_s, x=EXPERT.x + rng.normal(0.0, 0.02, STEPS),
+                   y=EXPERT.y + rng.normal(0.0, 0.02, STEPS), yaw=EXPERT.yaw)
+    raw_speed = np.hypot(np.diff(ego.x), np.diff(ego.y)) / 0.1
+    assert np.abs(np.diff(raw_speed, 2) / 0.1**2).max() > 4.13  # the jerk bound, plain differences
+    comfort = ego_is_comfortable(ego)
+    assert comfort.score == 1.0
+    assert comfort.max_abs_lon_jerk_mps3 < 4.13 and comfort.max_abs_jerk_mps3 < 8.37
+    assert ego_kinematics(ego).speed_mps == pytest.approx(np.full(STEPS, 8.0), abs=0.1)
 
 
 def _ttc(ego, boxes):

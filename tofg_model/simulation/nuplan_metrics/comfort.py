@@ -31,7 +31,8 @@ class Comfort:
 def ego_is_comfortable(ego: EgoTrace, config: NuplanMetricsConfig = DEFAULT_CONFIG) -> Comfort:
     """1 if every step is within all bounds, strictly as the devkit's WithinBoundMetricBase
     (min < value < max): lon accel in (-4.05, 2.40), |lat accel| < 4.89, |yaw rate| < 0.95,
-    |yaw accel| < 1.93, |lon jerk| < 4.13, |jerk| < 8.37; else 0. Derivatives: kinematics.py."""
+    |yaw accel| < 1.93, |lon jerk| < 4.13, |jerk| < 8.37; else 0. The quantities are the devkit's
+    Savitzky-Golay filtered ones (kinematics.py)."""
     k = ego_kinematics(ego)
 
     def peak(values: np.ndarray) -> float:
