@@ -40,7 +40,7 @@ def test_scipy_docstring_example():
 
 
 def test_even_windows_as_scipy():
-    # scipy >= 1.8 takes even windows; the interior is the fit half a sample after the point
+    # scipy since 1.9 (docs) takes even windows; the interior is the fit half a sample after the point
     ramp = np.arange(12, dtype=np.float64)
     assert savgol_filter(ramp, 8, 1) - ramp == pytest.approx([0, 0, 0, 0, 0.5, 0.5, 0.5, 0.5, 0, 0, 0, 0], abs=1e-12)
     # scipy 1.17.1's output

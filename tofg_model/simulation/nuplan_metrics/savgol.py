@@ -7,7 +7,7 @@ signal that is one fixed linear combination of the window's samples, so a correl
 coefficients. In mode "interp" the first and last ``window_length // 2`` samples, whose centred
 window would stick out, take the polynomial fitted to the first (last) full window instead.
 
-Like scipy, an even ``window_length`` is accepted (scipy >= 1.8 dropped the odd-only rule; the
+Like scipy, an even ``window_length`` is accepted (its 1.7 docs still demand odd, 1.9 on do not; the
 devkit filters accelerations with a window of 8): its coefficients are the fit evaluated at the
 window's middle, half a sample after the point it is written to, so the interior output at ``i``
 is the fit's value at ``i + 0.5``, while the edges are evaluated at their own samples. We keep that
