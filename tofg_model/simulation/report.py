@@ -16,7 +16,7 @@ from tofg_data.atomic_files import write_text_atomic
 from tofg_model.simulation.maps import MapStore
 from tofg_model.simulation.picture import draw_scenario
 
-# (section, row label, key in a run's "table_iv", better: "lower" / "higher")
+# (section, row label, key in a run's "table_iv")
 TABLE_IV = (
     ("M_L2 (lower is better)", "max", "l2_max_m"), ("", "mean", "l2_mean_m"),
     ("", "max (yaw)", "l2_yaw_max"), ("", "mean (yaw)", "l2_yaw_mean"), ("", "sum (yaw): the paper's formula", "l2_yaw_sum"),
@@ -110,7 +110,9 @@ def markdown(record: dict) -> str:
     rule = "|---|---|" + "---:|" * len(planners)
     lines = [
         "# Closed-loop planning (the paper's Table IV)", "",
-        f"{len(ok)} scenarios of the {record['split']} split of `{record['scenarios']}`, {c['duration_s']:g} s each, "
+        f"{len(ok)} scenarios of the {record['split']} split of `{record['scenarios']}`"
+        + (f" ({c['num']} asked for: only {len(record['results'])} non-overlapping drives fit in its logs)"
+           if len(record["results"]) < c["num"] else "") + f", {c['duration_s']:g} s each, "
         f"the ego state every {c['step_s']:g} s, a replan every {c['replan_s']:g} s, perfect tracking, agents "
         f"replayed from the log (non-reactive); auto-correction {'on' if c['correction']['enabled'] else 'off'}. "
         "Means over the scenarios ± their standard deviation.", ""]
@@ -131,6 +133,9 @@ def markdown(record: dict) -> str:
     lines.append("| auto-corrections per scenario | fired (stops) | " + " | ".join(
         f"{_cell([run['corrections'] for run in runs_of(p['spec'])], 2)} "
         f"({_cell([run['stops'] for run in runs_of(p['spec'])], 2)})" for p in planners) + " |")
+    lines.append("| | for an agent / for the road | " + " | ".join(
+        " / ".join(_cell([sum(part in r for r in run["replans"]["reason"]) for run in runs_of(p["spec"])], 2)
+                   for part in ("agent", "road")) for p in planners) + " |")
     lines += ["", "## nuPlan closed-loop metrics (the devkit's definitions and thresholds)", "",
               "Each scenario's score is the product of the multipliers (collisions, drivable area, direction, "
               "progress) times the weighted average (TTC 5, progress 5, speed limit 4, comfort 2).", "",
