@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import polars as pl
 import pytest
+import shapely
 import torch
 from typer.testing import CliRunner
 
@@ -36,6 +37,7 @@ from tofg_model.simulation.plan import Plan, plan_from_ego_frame
 from tofg_model.simulation.planners.base import PlannerInput, PlanTiming
 from tofg_model.simulation.planners.constant_velocity import ConstantVelocityPlanner
 from tofg_model.simulation.planners.expert import ExpertPlanner
+from tofg_model.simulation.planners.idm import EGO_FRONT_M, IdmPlanner, lane_path
 from tofg_model.simulation.planning_metrics import table_iv_metrics
 from tofg_model.simulation.rollout import roll_out
 from tofg_model.simulation.run import simulate
@@ -155,6 +157,24 @@ def test_a_vehicle_in_the_way_is_hit_without_the_correction_and_avoided_with_it(
     # the expert is the log: never corrected, so it drives into the parked car
     expert = roll_out(blocked, ExpertPlanner(), PROTOCOL)
     assert expert.corrections == 0 and table_iv_metrics(expert.ego, e).l2_max_m == 0.0
+
+
+def test_idm_follows_its_lane_and_stops_behind_a_parked_car_without_any_correction(city_scenes, city_scenarios):
+    world = first_world(city_scenes, city_scenarios, "us-pa-pittsburgh-hazelwood", moving_m=20.0, within_s=8.0)
+    e = world.expert
+    rows = lane_path(world.lanes, e.x[0], e.y[0], e.yaw[0], world.route, 200.0)
+    path = shapely.LineString(np.concatenate([shapely.get_coordinates(world.lanes.centerline[r]) for r in rows]))
+    s0 = path.project(shapely.Point(e.x[0], e.y[0]))
+    (px, py), (qx, qy) = shapely.get_coordinates(path.interpolate([s0 + 40.0, s0 + 41.0]))
+    blocked = replace(world, log=with_stopped_vehicle(world.log, px, py, float(np.arctan2(qy - py, qx - px))))
+    rollout = roll_out(blocked, IdmPlanner(), NO_CORRECTION)
+    scores = nuplan_metrics(rollout.ego, blocked.agents, e, blocked.lanes, blocked.drivable.union)
+    assert len(blocked.log.track_token) - 1 not in scores.no_ego_at_fault_collisions.track
+    assert scores.drivable_area_compliance.score == 1.0 and rollout.corrections == 0
+    # it stopped: the front bumper behind the parked car's rear (2.5 m behind its centre) by about the minimum gap
+    front = path.project(shapely.Point(rollout.ego.x[-1], rollout.ego.y[-1])) + EGO_FRONT_M
+    assert 0.0 < (s0 + 40.0 - 2.5) - front < 3.0
+    assert np.hypot(rollout.ego.x[-1] - rollout.ego.x[-11], rollout.ego.y[-1] - rollout.ego.y[-11]) < 0.05
 
 
 def test_the_simulated_log_holds_the_simulated_ego_and_its_velocity(city_scenes, city_scenarios):

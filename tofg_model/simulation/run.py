@@ -54,11 +54,11 @@ def make_planner(spec: str, maps: MapStore) -> Planner:
     return ModelPlanner(Path(spec), maps)
 
 
-def planner_labels(specs: tuple[str, ...]) -> dict[str, str]:
+def planner_labels(checkpoints: dict[str, dict], specs: tuple[str, ...]) -> dict[str, str]:
     """How tables name each planner: its name, or a checkpoint's model and run folder (its whole
     path where two would read the same)."""
-    labels = {spec: spec if spec in REFERENCE_PLANNERS else
-              f"{load_checkpoint(Path(spec))['model']['name']} ({Path(spec).parent.name})" for spec in specs}
+    labels = {spec: f"{checkpoints[spec]['model']['name']} ({Path(spec).parent.name})" if spec in checkpoints
+              else spec for spec in specs}
     repeated = {label for label in labels.values() if list(labels.values()).count(label) > 1}
     return {spec: f"{label.split(' (')[0]} ({spec})" if label in repeated else label for spec, label in labels.items()}
 
@@ -134,17 +134,17 @@ def simulate(scenes: Path, scenarios: Path, planners: tuple[str, ...], out: Path
     cache_dir = Path(cache_dir) if cache_dir else out / "_static"
     if not planners:
         raise ValueError("no planners: name reference planners and / or checkpoints")
-    labels = planner_labels(tuple(planners))
-    tofgs = {spec: TofgConfig.from_dict(load_checkpoint(Path(spec))["data"]["tofg"]) for spec in planners
-             if spec not in REFERENCE_PLANNERS}
-    history = next(iter(tofgs.values()), TofgConfig())
+    checkpoints = {spec: load_checkpoint(Path(spec)) for spec in planners if spec not in REFERENCE_PLANNERS}
+    labels = planner_labels(checkpoints, tuple(planners))
+    tofgs = [TofgConfig.from_dict(saved["data"]["tofg"]) for saved in checkpoints.values()]
+    history = max(tofgs, key=lambda c: c.history_s, default=TofgConfig())  # the longest any planner reads
     rows = draw_scenarios(scenes, scenarios, split, config, history)
     if not rows:
         raise ValueError(f"{scenarios}: no scenario of split {split!r} fits {config.duration_s:g} s in its log")
     maps = MapStore(scenes, cache_dir)
     for location in sorted({r["location"] for r in rows}):  # built once here, not by racing workers
         maps.lanes(location), maps.drivable(location)
-        for tofg in tofgs.values():
+        for tofg in tofgs:
             maps.static(location, tofg)
     pool = make_executor(executor, workers, address)
     with progress_queue(executor == "local", workers, on_progress) as queue:
