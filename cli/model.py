@@ -278,14 +278,15 @@ def reproduce(
     budget: str = typer.Option("cpu", "--budget", help="paper (the paper's data and protocol; days on a CPU), cpu "
                                                        "(a 2-core machine; see RESULTS.md) or smoke (minutes)."),
     results: Path | None = typer.Option(None, "--results", help="Where RESULTS.md and its pictures go (default --out)."),
-    workers: int = typer.Option(2, "--workers", help="Processes for synth, ingest and build."),
+    workers: int = typer.Option(2, "--workers", help="Processes for synth, ingest, build and simulate."),
 ) -> None:
-    """The paper's Tables I and III end to end on a synthetic world.
+    """The paper's Tables I, III and IV end to end on a synthetic world.
 
     Synth, ingest, mine lane changes, split by log, build shards, compare every model and the
-    reference predictors over several seeds, and write RESULTS.md (tables, margins over constant
-    velocity, learning curves, the exact commands and their wall times). A rerun skips the stages that finished and resumes the
-    one that did not."""
+    reference predictors over several seeds, drive every seed's checkpoints and the reference
+    planners in closed loop on random test drives, and write RESULTS.md (tables, margins over
+    constant velocity, learning curves, the exact commands and their wall times). A rerun skips
+    the stages that finished and resumes the one that did not."""
     import subprocess
 
     from tofg_model.reproduce import reproduce as run_reproduce

@@ -1,6 +1,8 @@
-"""`tofg-model reproduce`: the paper's Tables I and III end to end on a synthetic nuPlan world, one
-command: synth -> ingest -> mine lane changes -> split 70/15/15 by log -> build shards -> compare
-every model and the reference predictors over several seeds -> ``RESULTS.md``.
+"""`tofg-model reproduce`: the paper's Tables I, III and IV end to end on a synthetic nuPlan world,
+one command: synth -> ingest -> mine lane changes -> split 70/15/15 by log -> build shards ->
+compare every model and the reference predictors over several seeds -> closed loop (Table IV):
+random 20 s drives of the test logs (``mine`` random anchors 20 s apart, ``split`` keeping each
+log's split), every seed's checkpoints and the reference planners -> ``RESULTS.md``.
 
 Each stage runs as the command a user would type (they are listed in RESULTS.md exactly as run) and
 leaves ``OUT/_stages/<stage>.json`` when it finishes: a rerun skips finished stages and resumes the
@@ -32,7 +34,15 @@ from pathlib import Path
 from tofg_data.atomic_files import write_text_atomic
 from tofg_data.shards.shard_set import ShardSet
 
-STAGES = ("synth", "ingest", "mine", "split", "build", "compare")
+STAGES = ("synth", "ingest", "mine", "split", "build", "compare", "mine-random", "split-random")
+# the checkpoints driven in closed loop, in Table IV's order
+SIMULATED_MODELS = ("tofg-gat", "lanegcn", "lanegcn-a2a-first", "hivt", "mmtransformer")
+# the paper's Table IV: M_L2 max and mean (with yaw), mean distance to goal (m), relative progress
+# to goal, progress ratio along the expert route, inference time per replan (s)
+PAPER_TABLE_IV = {"tofg-gat": (52.1662, 24.7023, 166.5199, 0.8671, 0.7844, 0.0122),
+                  "lanegcn": (55.6454, 28.7969, 179.3244, 0.8312, 0.6887, 0.0250),
+                  "mmtransformer": (62.9381, 30.3691, 202.9253, 0.5415, 0.3508, 0.0125),
+                  "hivt": (51.6376, 24.1930, 184.6144, 0.7435, 0.6121, 0.0164)}
 # the paper's Table III and Table I: ADE (m), AHE (rad), FDE (m), FHE (rad)
 PAPER_TABLE_III = {"tofg-gat": (1.818, 0.0463, 4.538, 0.0818), "lanegcn": (2.258, 0.0721, 5.063, 0.1094),
                    "mmtransformer": (1.836, 0.1133, 4.210, 0.1421), "hivt": (3.5571, 0.1014, 8.4658, 0.1340)}
@@ -85,6 +95,15 @@ def commands(out: Path, budget: str, workers: int) -> dict[str, list[str]]:
                   "--workers", w],
         "compare": ["tofg-model", "compare", "--shards", str(shards), "--out", str(report), "--models", "all",
                     "--budget", budget, "--seeds", ",".join(map(str, r.seeds))],
+        "mine-random": ["tofg-data", "mine", str(scenes), "--kind", "random", "--spacing-s", "20", "--out",
+                        str(out / "random.parquet")],
+        "split-random": ["tofg-data", "split", str(out / "random.parquet"), "--previous", str(scenarios), "--seed", "0"],
+        **{f"simulate-{seed}": [
+            "tofg-model", "simulate", "--scenes", str(scenes), "--scenarios", str(out / "random.parquet"), "--split",
+            "test", "--num", "50", "--workers", w, "--planners", "expert,constant-velocity,idm", "--out",
+            str(out / "simulate" / f"seed-{seed}"), "--cache-dir", str(out / "simulate" / "_static"),
+            *[arg for m in SIMULATED_MODELS for arg in ("--checkpoint", str(report / "runs" / m / f"seed-{seed}" / "best.pt"))]]
+           for seed in r.seeds},
     }
 
 
@@ -118,7 +137,8 @@ def write_results(out: Path, budget: str, results: Path) -> Path:
     velocity, the learning curves, the data and the exact commands with their wall times."""
     r = REPRODUCTIONS[budget]
     report = out / "report"
-    stages = {s: json.loads((out / "_stages" / f"{s}.json").read_text(encoding="utf-8")) for s in STAGES}
+    names = stage_names(budget)
+    stages = {s: json.loads((out / "_stages" / f"{s}.json").read_text(encoding="utf-8")) for s in names}
     compared = json.loads((report / "compare.json").read_text(encoding="utf-8"))
     results.mkdir(parents=True, exist_ok=True)
     for picture in ("compare.png", "curves.png"):
@@ -127,7 +147,7 @@ def write_results(out: Path, budget: str, results: Path) -> Path:
         per_split = {split: shard_set.__len__(split) for split in ("train", "val", "test") if split in shard_set.splits}
     total_s = sum(s["seconds"] for s in stages.values())
     lines = [
-        f"# Reproduction of the paper's Tables I and III (`make reproduce BUDGET={budget}`)", "",
+        f"# Reproduction of the paper's Tables I, III and IV (`make reproduce BUDGET={budget}`)", "",
         f"A synthetic nuPlan world of {r.logs} logs x {r.duration_s} s ({r.hours:.1f} hours of driving, seed "
         f"{r.world_seed}); lane changes mined from geometry, {r.anchors_per_change} anchors per change every "
         f"{r.anchor_spacing_s:g} s from the crossing back; split 70/15/15 by log; the `{r.preset}` TOFG preset. "
@@ -140,14 +160,59 @@ def write_results(out: Path, budget: str, results: Path) -> Path:
               for line in (report / "compare.md").read_text(encoding="utf-8").splitlines()]
     lines += ["", "![validation ADE per epoch](curves.png)", "", "![errors](compare.png)", ""]
     lines += _against_the_paper({row["model"]: row for row in compared["rows"]}, compared["table_i"])
+    lines += _table_iv(out, r)
     if (results / "DISCUSSION.md").exists():
         lines += ["", "Why the ordering is what it is, and where it departs from the paper: [DISCUSSION.md](DISCUSSION.md)."]
     lines += ["", "## Commands, as run", "", "| stage | command | wall s |", "|---|---|---|"]
-    lines += [f"| {s} | `{' '.join(stages[s]['command'])}` | {stages[s]['seconds']:.0f} |" for s in STAGES]
-    lines += [f"\n{s}: {stages[s]['note']}" for s in STAGES if stages[s].get("note")]
+    lines += [f"| {s} | `{' '.join(stages[s]['command'])}` | {stages[s]['seconds']:.0f} |" for s in names]
+    lines += [f"\n{s}: {stages[s]['note']}" for s in names if stages[s].get("note")]
     path = results / "RESULTS.md"
     write_text_atomic(path, "\n".join(lines) + "\n")
     return path
+
+
+def stage_names(budget: str) -> tuple[str, ...]:
+    """Every stage of a budget, in order: the fixed ones, then one closed-loop run per seed."""
+    return STAGES + tuple(f"simulate-{seed}" for seed in REPRODUCTIONS[budget].seeds)
+
+
+def _table_iv(out: Path, r: Reproduction) -> list[str]:
+    """Table IV over the seeds' closed-loop runs, beside the reference planners, and the paper's
+    ordering beside the one found here."""
+    from tofg_model.simulation.report import across_seeds, summary
+
+    records = [json.loads((out / "simulate" / f"seed-{seed}" / "simulate.json").read_text(encoding="utf-8"))
+               for seed in r.seeds]
+    first = records[0]
+    ran = sum("runs" in result for result in first["results"])
+    lines = ["## Table IV: closed-loop planning (`tofg-model simulate`)", "",
+             f"{ran} drives of {first['config']['duration_s']:g} s from the test logs (random anchors 20 s apart, "
+             f"drawn with seed {first['config']['seed']}), a replan every {first['config']['replan_s']:g} s, perfect "
+             "tracking, agents replayed from the log, the auto-correction on (tofg_model/simulation/README.md); each "
+             "model's checkpoints of every seed, the mean over the seeds of each seed's mean over the drives ± the "
+             "spread over the seeds. Per-seed tables, with the nuPlan metrics and the per-scenario spread: "
+             "`reproduce_out/<budget>/simulate/seed-*/simulate.md`.", "", across_seeds(records), "",
+             "Order here (best first, the mean over seeds) and in the paper:", "",
+             "| metric | here | paper |", "|---|---|---|"]
+    by_name: dict[str, list[dict]] = {}
+    for record in records:
+        for label, s in summary(record).items():
+            by_name.setdefault(label.split(" (")[0], []).append(s)
+    present = [m for m in PAPER_TABLE_IV if m in by_name]
+    metrics = (("M_L2 max (yaw)", lambda s: s["table_iv"]["l2_yaw_max"], False),
+               ("M_L2 mean (yaw)", lambda s: s["table_iv"]["l2_yaw_mean"], False),
+               ("M_dist2goal mean", lambda s: s["table_iv"]["goal_mean_m"], False),
+               ("M_prog2goal relative", lambda s: s["table_iv"]["progress_to_goal_ratio"], True),
+               ("M_prog2exp ratio", lambda s: s["nuplan"]["progress along the expert route, ratio"], True),
+               ("inference time", lambda s: s["replan_latency_s"]["total"]["mean"], False))
+    for i, (metric, value, higher) in enumerate(metrics):
+        mean = {m: float(sum(value(s) for s in by_name[m]) / len(by_name[m])) for m in present}
+        here = " < ".join(sorted(present, key=lambda m: -mean[m] if higher else mean[m]))
+        paper = " < ".join(sorted(present, key=lambda m: -PAPER_TABLE_IV[m][i] if higher else PAPER_TABLE_IV[m][i]))
+        lines.append(f"| {metric} | {here} | {paper} |")
+    lines += ["", "(`<` reads \"better than\".) The paper's Table IV: " + "; ".join(
+        f"{m} {', '.join(f'{v:g}' for v in values)}" for m, values in PAPER_TABLE_IV.items()) + ".", ""]
+    return lines
 
 
 def _against_the_paper(rows: dict[str, dict], table_i: bool) -> list[str]:

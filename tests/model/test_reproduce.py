@@ -1,5 +1,5 @@
-"""`tofg-model reproduce --budget smoke` end to end (about a minute): every stage runs as its command,
-RESULTS.md comes out with both tables and the commands, and a second run skips every stage."""
+"""`tofg-model reproduce --budget smoke` end to end (about two minutes): every stage runs as its command,
+RESULTS.md comes out with Tables I, III and IV and the commands, and a second run skips every stage."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import json
 from typer.testing import CliRunner
 
 from cli.model import app
-from tofg_model.reproduce import STAGES
+from tofg_model.reproduce import stage_names
 
 
 def test_smoke_reproduction_runs_end_to_end_and_resumes(tmp_path):
@@ -19,9 +19,10 @@ def test_smoke_reproduction_runs_end_to_end_and_resumes(tmp_path):
     text = (results / "RESULTS.md").read_text()
     assert "### Table III: trajectory prediction" in text and "### Table I: LaneGCN attention orders" in text
     assert "## Against the paper" in text and "## Commands, as run" in text
-    for stage in STAGES:
+    assert "## Table IV: closed-loop planning" in text and "| M_prog2exp ratio |" in text
+    for stage in stage_names("smoke"):
         marker = json.loads((out / "_stages" / f"{stage}.json").read_text())
         assert f"| {stage} | `{' '.join(marker['command'])}` |" in text
     again = CliRunner().invoke(app, args)
     assert again.exit_code == 0, again.output
-    assert all(f"== {stage}: done before" in again.output for stage in STAGES)
+    assert all(f"== {stage}: done before" in again.output for stage in stage_names("smoke"))

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -175,3 +176,26 @@ def write_outputs(record: dict, out: Path, maps: MapStore) -> SimulationOutputs:
             picture = path
     return SimulationOutputs(json_path, md_path, picture)
 
+
+
+def across_seeds(records: list[dict]) -> str:
+    """Table IV over several runs that differ only in the training seed of their checkpoints: per
+    planner (a checkpoint's model name), the mean over the runs of each run's mean over scenarios,
+    ± the standard deviation over the runs (the reference planners are the same in every run)."""
+    by_name: dict[str, list[dict]] = {}
+    for record in records:
+        for label, s in summary(record).items():
+            by_name.setdefault(label.split(" (")[0], []).append(s)
+    names = list(by_name)
+    rows: list[tuple[str, str, Callable[[dict], float | None]]] = [
+        (section, label, lambda s, key=key: s["table_iv"][key]) for section, label, key in TABLE_IV]
+    rows += [("M_prog2exp (higher)", "total, m", lambda s: s["route_progress_m"]),
+             ("", "ratio", lambda s: s["nuplan"]["progress along the expert route, ratio"]),
+             ("inference time per replan, s", "rebuild + model, mean", lambda s: s["replan_latency_s"]["total"]["mean"]),
+             ("auto-corrections per scenario", "fired", lambda s: s["corrections_per_scenario"]),
+             ("nuPlan scenario score (higher)", "mean", lambda s: s["nuplan"]["scenario score (higher)"])]
+    lines = [f"| metric | | {' | '.join(names)} |", "|---|---|" + "---:|" * len(names)]
+    for section, label, value in rows:
+        cells = [_cell([value(s) for s in by_name[name]], 4 if "time" in section else 3) for name in names]
+        lines.append(f"| {section} | {label} | {' | '.join(cells)} |")
+    return "\n".join(lines)
