@@ -237,18 +237,36 @@ def without_timings(record: dict) -> list:
     return out
 
 
-def test_runs_are_deterministic_and_the_same_on_one_and_two_workers(city_scenes, city_scenarios, tmp_path):
-    checkpoint = save_run(tmp_path / "run" / "best.pt", "tofg-gat")
-    planners = ("expert", "constant-velocity", "idm", str(checkpoint))
-    config = SimulationConfig(num=2, duration_s=6.0, seed=3)
-    one = simulate(city_scenes, city_scenarios, planners, tmp_path / "one", config=config, workers=1)
-    again = simulate(city_scenes, city_scenarios, planners, tmp_path / "again", config=config, workers=1)
-    two = simulate(city_scenes, city_scenarios, planners, tmp_path / "two", config=config, workers=2)
-    assert without_timings(one) == without_timings(again) == without_timings(two)
-    assert [p["label"] for p in one["planners"]] == ["expert", "constant-velocity", "idm", "tofg-gat (run)"]
-    model_run = one["results"][0]["runs"][3]
+DETERMINISM = SimulationConfig(num=2, duration_s=6.0, seed=3)
+
+
+@pytest.fixture(scope="module")
+def planners(tmp_path_factory) -> tuple[str, ...]:
+    checkpoint = save_run(tmp_path_factory.mktemp("simulate") / "run" / "best.pt", "tofg-gat")
+    return ("expert", "constant-velocity", "idm", str(checkpoint))
+
+
+@pytest.fixture(scope="module")
+def one_worker(city_scenes, city_scenarios, planners, tmp_path_factory) -> dict:
+    return simulate(city_scenes, city_scenarios, planners, tmp_path_factory.mktemp("one"), config=DETERMINISM,
+                    workers=1)
+
+
+def test_runs_are_deterministic_and_the_same_on_one_and_two_workers(city_scenes, city_scenarios, planners,
+                                                                    one_worker, tmp_path):
+    again = simulate(city_scenes, city_scenarios, planners, tmp_path / "again", config=DETERMINISM, workers=1)
+    two = simulate(city_scenes, city_scenarios, planners, tmp_path / "two", config=DETERMINISM, workers=2)
+    assert without_timings(one_worker) == without_timings(again) == without_timings(two)
+    assert [p["label"] for p in one_worker["planners"]] == ["expert", "constant-velocity", "idm", "tofg-gat (run)"]
+    model_run = one_worker["results"][0]["runs"][3]
     assert model_run["table_iv"]["l2_max_m"] > 0 and len(model_run["replans"]["step"]) == 12
     assert all(b > 0 for b in model_run["replans"]["build_s"])  # the TOFG was rebuilt at every replan
+
+
+def test_ray_gives_the_same_numbers(city_scenes, city_scenarios, planners, one_worker, tmp_path):
+    on_ray = simulate(city_scenes, city_scenarios, planners, tmp_path / "ray", config=DETERMINISM, workers=2,
+                      executor="ray")
+    assert without_timings(on_ray) == without_timings(one_worker)
 
 
 def test_the_command_writes_the_table_the_record_and_the_picture(city_scenes, city_scenarios, tmp_path):

@@ -37,6 +37,7 @@ NUPLAN = (
     ("speed-limit compliance", ("speed_limit_compliance", "score")),
     ("comfort", ("ego_is_comfortable", "score")),
 )
+PICTURE_TRAVEL_M = 20.0
 ROUTE = (("M_prog2exp (higher)", "total, m", ("ego_progress_along_expert_route", "ego_progress_m")),
          ("", "ratio", ("ego_progress_along_expert_route", "score")))
 
@@ -155,12 +156,17 @@ def markdown(record: dict) -> str:
     return "\n".join(lines)
 
 
+def _travel_m(expert: dict) -> float:
+    return float(np.hypot(expert["x"][-1] - expert["x"][0], expert["y"][-1] - expert["y"][0]))
+
+
 def _num(value: float | None, digits: int) -> str:
     return "n/a" if value is None else f"{value:.{digits}f}"
 
 
 def write_outputs(record: dict, out: Path, maps: MapStore) -> SimulationOutputs:
-    """Write simulate.json, simulate.md and simulate.png (the first scenario that ran) to ``out``."""
+    """Write simulate.json, simulate.md and simulate.png (the first scenario that ran in which the
+    expert drives at least ``PICTURE_TRAVEL_M``) to ``out``."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     data = {**record, "summary": summary(record)}
@@ -168,7 +174,9 @@ def write_outputs(record: dict, out: Path, maps: MapStore) -> SimulationOutputs:
     write_text_atomic(json_path, json.dumps(data, indent=1, allow_nan=False) + "\n")
     write_text_atomic(md_path, markdown(record))
     picture = None
-    first = next((r for r in record["results"] if "runs" in r), None)
+    ran = [r for r in record["results"] if "runs" in r]
+    # the first drive in which the expert goes somewhere (one that waits at a light shows little)
+    first = next((r for r in ran if _travel_m(r["expert"]) >= PICTURE_TRAVEL_M), ran[0] if ran else None)
     if first is not None:
         labels = {p["spec"]: p["label"] for p in record["planners"]}
         path = out / "simulate.png"
