@@ -161,6 +161,10 @@ def write_results(out: Path, budget: str, results: Path) -> Path:
     lines += ["", "![validation ADE per epoch](curves.png)", "", "![errors](compare.png)", ""]
     lines += _against_the_paper({row["model"]: row for row in compared["rows"]}, compared["table_i"])
     lines += _table_iv(out, r)
+    picture = out / "simulate" / f"seed-{r.seeds[0]}" / "simulate.png"
+    if picture.exists():
+        shutil.copyfile(picture, results / "simulate.png")
+        lines += [f"![one closed-loop drive, seed {r.seeds[0]}'s checkpoints](simulate.png)", ""]
     if (results / "DISCUSSION.md").exists():
         lines += ["", "Why the ordering is what it is, and where it departs from the paper: [DISCUSSION.md](DISCUSSION.md)."]
     lines += ["", "## Commands, as run", "", "| stage | command | wall s |", "|---|---|---|"]

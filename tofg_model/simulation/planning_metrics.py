@@ -5,7 +5,9 @@
   mean over steps, and the paper's formula, the sum over steps (with yaw).
 - Distance to goal (the expert's final position): max, min and mean over the steps.
 - Progress to goal: the distance to the goal at the start minus at the end (m), and that over the
-  expert's (which ends at the goal), the relative progress.
+  expert's (which ends at the goal), the relative progress; that ratio is left undefined (NaN)
+  where the expert itself gets less than ``MIN_EXPERT_PROGRESS_M`` nearer (it waited: a ratio to
+  a few centimetres says nothing, and one such drive would swamp the mean).
 - Progress along the expert route: ``nuplan_metrics.progress`` (total in m and the ratio).
 """
 
@@ -19,6 +21,7 @@ from tofg_data.nuplan.quaternion import wrap_angle
 from tofg_model.simulation.nuplan_metrics.trace import EgoTrace
 
 HEADING_WEIGHT = 2.5  # the devkit's heading_diff_weight
+MIN_EXPERT_PROGRESS_M = 5.0
 
 
 @dataclass(frozen=True)
@@ -49,6 +52,5 @@ def table_iv_metrics(ego: EgoTrace, expert: EgoTrace) -> TableIvMetrics:
         l2_max_m=float(l2.max()), l2_mean_m=float(l2.mean()), l2_yaw_max=float(with_yaw.max()),
         l2_yaw_mean=float(with_yaw.mean()), l2_yaw_sum=float(with_yaw.sum()), goal_max_m=float(goal.max()),
         goal_min_m=float(goal.min()), goal_mean_m=float(goal.mean()), progress_to_goal_m=progress,
-        # an expert that ends where it started (it waited) makes no progress to compare with
-        progress_to_goal_ratio=progress / start_to_goal if start_to_goal > 0.1 else float("nan"),
+        progress_to_goal_ratio=progress / start_to_goal if start_to_goal >= MIN_EXPERT_PROGRESS_M else float("nan"),
     )

@@ -22,7 +22,7 @@ TABLE_IV = (
     ("M_L2 (lower is better)", "max", "l2_max_m"), ("", "mean", "l2_mean_m"),
     ("", "max (yaw)", "l2_yaw_max"), ("", "mean (yaw)", "l2_yaw_mean"), ("", "sum (yaw): the paper's formula", "l2_yaw_sum"),
     ("M_dist2goal, m (lower)", "max", "goal_max_m"), ("", "min", "goal_min_m"), ("", "mean", "goal_mean_m"),
-    ("M_prog2goal (higher)", "absolute, m", "progress_to_goal_m"), ("", "relative", "progress_to_goal_ratio"),
+    ("M_prog2goal (higher)", "absolute, m", "progress_to_goal_m"), ("", "relative (where the expert gets 5 m nearer)", "progress_to_goal_ratio"),
 )
 # (row label, path into a run's "nuplan" record: NuplanMetrics.to_dict())
 NUPLAN = (
