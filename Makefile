@@ -73,6 +73,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_tofg.py
 	$(PY) benchmarks/bench_shards.py
 	$(PY) benchmarks/bench_model.py
+	$(PY) benchmarks/bench_simulate.py
 
 clean:
 	rm -rf $(VENV) $(DEMO) reproduce_out .pytest_cache
