@@ -185,8 +185,11 @@ def _table_iv(out: Path, r: Reproduction) -> list[str]:
     ordering beside the one found here."""
     from tofg_model.simulation.report import across_seeds, summary
 
-    records = [json.loads((out / "simulate" / f"seed-{seed}" / "simulate.json").read_text(encoding="utf-8"))
-               for seed in r.seeds]
+    paths = [out / "simulate" / f"seed-{seed}" / "simulate.json" for seed in r.seeds]
+    if not all(path.exists() for path in paths):
+        return ["## Table IV: closed-loop planning", "", "Not in this folder: its `simulate-*` stages have not "
+                "written their records.", ""]
+    records = [json.loads(path.read_text(encoding="utf-8")) for path in paths]
     first = records[0]
     ran = sum("runs" in result for result in first["results"])
     lines = ["## Table IV: closed-loop planning (`tofg-model simulate`)", "",

@@ -88,7 +88,8 @@ def test_results_md_holds_the_tables_curves_and_commands(shards, report, tmp_pat
         (out / "_stages" / f"{stage}.json").write_text(json.dumps({"command": argv, "seconds": 60.0}))
     path = write_results(out, "smoke", tmp_path / "results")
     text = path.read_text()
-    assert text.startswith("# Reproduction of the paper's Tables I and III (`make reproduce BUDGET=smoke`)")
+    assert text.startswith("# Reproduction of the paper's Tables I, III and IV (`make reproduce BUDGET=smoke`)")
+    assert "## Table IV: closed-loop planning\n\nNot in this folder" in text  # no simulate records were made here
     assert "Samples: train 6, val 3, test 3." in text and "Wall time of the whole reproduction" in text
     assert "### Table III: trajectory prediction" in text and ("### Table I:" in text) == (shards[0] == "lane-change")
     assert "### Margin over constant-velocity" in text and "![validation ADE per epoch](curves.png)" in text
