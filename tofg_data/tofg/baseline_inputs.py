@@ -9,7 +9,7 @@ from tofg_data.nuplan.quaternion import wrap_angle
 from tofg_data.nuplan.vehicle import EGO_LENGTH_M, EGO_WIDTH_M
 from tofg_data.scenes.scene_log import SceneLog
 from tofg_data.tofg.config import TofgConfig
-from tofg_data.tofg.geometry import rotate, to_frame
+from tofg_data.tofg.geometry import expand_ranges, rotate, to_frame
 from tofg_data.tofg.occupants import Origin
 from tofg_data.tofg.static_map import LaneSegments
 from tofg_data.tofg.traffic_lights import light_one_hot
@@ -20,8 +20,9 @@ def agent_histories(log: SceneLog, frames: np.ndarray, origin: Origin, occupant_
     """(A, T, 7) x, y, yaw, vx, vy, length, width in the ego frame and the (A, T) validity mask.
     Row 0 is the ego (rear axle, the point its targets are given for); then, by track index, every
     occupant-category track seen in a history frame within ``agent_radius_m`` of the ego at t0."""
-    rows = np.concatenate([np.arange(log.box_start[f], log.box_start[f + 1]) for f in frames])
-    step = np.repeat(np.arange(len(frames)), np.diff(log.box_start)[frames])
+    counts = np.diff(log.box_start)[frames]
+    rows = expand_ranges(log.box_start[frames], counts)
+    step = np.repeat(np.arange(len(frames)), counts)
     keep = occupant_track[log.box_track[rows]]
     rows, step = rows[keep], step[keep]
     x, y = to_frame(log.box_x[rows], log.box_y[rows], origin.x, origin.y, origin.yaw)

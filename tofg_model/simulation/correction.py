@@ -19,10 +19,10 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 
-from tofg_model.simulation.nuplan_metrics.boxes import box_corners, ego_corners_at, polygons
 from tofg_model.simulation.config import CorrectionConfig
+from tofg_model.simulation.nuplan_metrics.boxes import box_corners, ego_corners_at, polygons
 from tofg_model.simulation.plan import Plan
-from tofg_model.simulation.world import ScenarioWorld
+from tofg_model.simulation.world import ScenarioWorld, box_rows
 
 
 @dataclass(frozen=True)
@@ -62,8 +62,7 @@ class _Checker:
     def __init__(self, world: ScenarioWorld, frames: np.ndarray, x0: np.ndarray, y0: np.ndarray,
                  yaw0: np.ndarray) -> None:
         log = world.log
-        counts = log.box_start[frames + 1] - log.box_start[frames]
-        rows = np.concatenate([np.arange(log.box_start[f], log.box_start[f + 1]) for f in frames])
+        rows, counts = box_rows(log, frames)
         self.step = np.repeat(np.arange(len(frames)), counts)  # 0 = now, i = i-th step ahead
         self.track = log.box_track[rows]
         self.tree = shapely.STRtree(polygons(box_corners(log.box_x[rows], log.box_y[rows], log.box_yaw[rows],

@@ -30,7 +30,7 @@ from tofg_model.simulation.planners.model_planner import ModelPlanner
 from tofg_model.simulation.planning_metrics import table_iv_metrics
 from tofg_model.simulation.rollout import roll_out
 from tofg_model.simulation.scenarios import draw_scenarios
-from tofg_model.simulation.world import load_world
+from tofg_model.simulation.world import load_world, scenario_name
 
 REFERENCE_PLANNERS: dict[str, Callable[[], Planner]] = {
     "expert": ExpertPlanner, "constant-velocity": ConstantVelocityPlanner, "idm": IdmPlanner}
@@ -68,7 +68,7 @@ def run_scenario(job: ScenarioJob) -> dict:
     cannot run: it is reported, never dropped)."""
     torch.set_num_threads(job.config.threads)
     row = job.row
-    name = f"{row['log']}@{row['anchor_token']}"
+    name = scenario_name(row)
     maps = MapStore(job.scenes, job.cache_dir)
     try:
         log = SceneLog.read(job.scenes, row["location"], row["log"])
@@ -150,7 +150,7 @@ def simulate(scenes: Path, scenarios: Path, planners: tuple[str, ...], out: Path
     with progress_queue(executor == "local", workers, on_progress) as queue:
         jobs = [ScenarioJob(scenes, cache_dir, row, tuple(planners), config, history, queue) for row in rows]
         by_name = {r["scenario"]: r for r in pool.map_unordered(run_scenario, jobs)}
-    ordered = [by_name[f"{r['log']}@{r['anchor_token']}"] for r in rows]
+    ordered = [by_name[scenario_name(r)] for r in rows]
     return {"config": config.to_dict(), "split": split, "scenes": str(scenes), "scenarios": str(scenarios),
             "planners": [{"spec": spec, "label": labels[spec]} for spec in planners], "results": ordered}
 

@@ -9,6 +9,7 @@ does, and the replayed agents are the log's boxes at that frame, not interpolati
 from __future__ import annotations
 
 from dataclasses import dataclass
+
 import numpy as np
 
 from tofg_data.scenes.drivable_area import DrivableArea
@@ -16,6 +17,7 @@ from tofg_data.scenes.scene_log import SceneLog
 from tofg_data.scenes.scene_map import SceneMap
 from tofg_data.tofg.config import TofgConfig
 from tofg_data.tofg.errors import SampleError
+from tofg_data.tofg.geometry import expand_ranges
 from tofg_data.tofg.occupants import history_frames
 from tofg_model.simulation.config import SimulationConfig
 from tofg_model.simulation.nuplan_metrics.trace import AgentTrace, EgoTrace
@@ -57,12 +59,22 @@ class ScenarioWorld:
     def agents(self) -> AgentTrace:
         """Every logged box (all categories) at the simulation's steps: non-reactive agents."""
         log = self.log
-        counts = log.box_start[self.frames + 1] - log.box_start[self.frames]
-        rows = np.concatenate([np.arange(log.box_start[f], log.box_start[f + 1]) for f in self.frames])
+        rows, counts = box_rows(log, self.frames)
         return AgentTrace(start=np.concatenate([[0], np.cumsum(counts)]).astype(np.int64), track=log.box_track[rows],
                           category=log.track_category[log.box_track[rows]], x=log.box_x[rows], y=log.box_y[rows],
                           yaw=log.box_yaw[rows], vx=log.box_vx[rows], vy=log.box_vy[rows],
                           length=log.box_length[rows], width=log.box_width[rows])
+
+
+def scenario_name(row: dict) -> str:
+    """How records name a scenario row: ``<log>@<anchor token>``."""
+    return f"{row['log']}@{row['anchor_token']}"
+
+
+def box_rows(log: SceneLog, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The rows of the boxes of ``frames``, frame after frame, and how many each frame has."""
+    counts = log.box_start[frames + 1] - log.box_start[frames]
+    return expand_ranges(log.box_start[frames], counts), counts
 
 
 def simulation_frames(log: SceneLog, anchor_frame: int, config: SimulationConfig) -> np.ndarray:
@@ -90,5 +102,5 @@ def load_world(row: dict, log: SceneLog, lanes: SceneMap, drivable: DrivableArea
     frames = simulation_frames(log, anchor, config)
     scene = log.frame_scene[anchor]
     route = log.scene_route[scene] if scene >= 0 else np.zeros(0, dtype=np.int64)
-    return ScenarioWorld(name=f"{row['log']}@{row['anchor_token']}", log=log, lanes=lanes,
+    return ScenarioWorld(name=scenario_name(row), log=log, lanes=lanes,
                          drivable=drivable, frames=frames, route=route)
