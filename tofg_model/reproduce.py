@@ -34,7 +34,6 @@ from pathlib import Path
 from tofg_data.atomic_files import write_text_atomic
 from tofg_data.shards.shard_set import ShardSet
 
-STAGES = ("synth", "ingest", "mine", "split", "build", "compare", "mine-random", "split-random")
 # the checkpoints driven in closed loop, in Table IV's order
 SIMULATED_MODELS = ("tofg-gat", "lanegcn", "lanegcn-a2a-first", "hivt", "mmtransformer")
 # the paper's Table IV: M_L2 max and mean (with yaw), mean distance to goal (m), relative progress
@@ -177,13 +176,13 @@ def write_results(out: Path, budget: str, results: Path) -> Path:
 
 def stage_names(budget: str) -> tuple[str, ...]:
     """Every stage of a budget, in order: the fixed ones, then one closed-loop run per seed."""
-    return STAGES + tuple(f"simulate-{seed}" for seed in REPRODUCTIONS[budget].seeds)
+    return tuple(commands(Path("."), budget, 1))
 
 
 def _table_iv(out: Path, r: Reproduction) -> list[str]:
     """Table IV over the seeds' closed-loop runs, beside the reference planners, and the paper's
     ordering beside the one found here."""
-    from tofg_model.simulation.report import across_seeds, summary
+    from tofg_model.simulation.report import across_seeds, summaries_by_model
 
     paths = [out / "simulate" / f"seed-{seed}" / "simulate.json" for seed in r.seeds]
     if not all(path.exists() for path in paths):
@@ -201,10 +200,7 @@ def _table_iv(out: Path, r: Reproduction) -> list[str]:
              "`reproduce_out/<budget>/simulate/seed-*/simulate.md`.", "", across_seeds(records), "",
              "Order here (best first, the mean over seeds) and in the paper:", "",
              "| metric | here | paper |", "|---|---|---|"]
-    by_name: dict[str, list[dict]] = {}
-    for record in records:
-        for label, s in summary(record).items():
-            by_name.setdefault(label.split(" (")[0], []).append(s)
+    by_name = summaries_by_model(records)
     present = [m for m in PAPER_TABLE_IV if m in by_name]
     metrics = (("M_L2 max (yaw)", lambda s: s["table_iv"]["l2_yaw_max"], False),
                ("M_L2 mean (yaw)", lambda s: s["table_iv"]["l2_yaw_mean"], False),

@@ -49,8 +49,13 @@ class SimulationOutputs:
     picture: Path | None  # None without matplotlib
 
 
-def _cell(values: list[float], digits: int = 3) -> str:
-    finite = [v for v in values if v is not None and math.isfinite(v)]
+def _finite(values: list[float | None]) -> list[float]:
+    """The values that were measured (None is what JSON keeps of NaN)."""
+    return [v for v in values if v is not None and math.isfinite(v)]
+
+
+def _cell(values: list[float | None], digits: int = 3) -> str:
+    finite = _finite(values)
     if not finite:
         return "n/a"
     text = f"{np.mean(finite):.{digits}f}"
@@ -62,7 +67,7 @@ def _leaf(record: dict, path: tuple[str, ...]) -> float | None:
         if not isinstance(record, dict) or key not in record:
             return None
         record = record[key]
-    return float(record) if isinstance(record, (int, float, bool)) and record is not None else None
+    return float(record) if isinstance(record, (int, float, bool)) else None
 
 
 def summary(record: dict) -> dict[str, dict]:
@@ -88,7 +93,7 @@ def summary(record: dict) -> dict[str, dict]:
 
 
 def _mean(values: list[float | None]) -> float | None:
-    finite = [v for v in values if v is not None and math.isfinite(v)]
+    finite = _finite(values)
     return float(np.mean(finite)) if finite else None
 
 
@@ -185,15 +190,21 @@ def write_outputs(record: dict, out: Path, maps: MapStore) -> SimulationOutputs:
     return SimulationOutputs(json_path, md_path, picture)
 
 
+def summaries_by_model(records: list[dict]) -> dict[str, list[dict]]:
+    """Per planner name (a checkpoint's model, without its run folder), its ``summary`` in each of
+    ``records``: runs that differ only in the training seed of their checkpoints."""
+    by_name: dict[str, list[dict]] = {}
+    for record in records:
+        for label, s in summary(record).items():
+            by_name.setdefault(label.split(" (")[0], []).append(s)
+    return by_name
+
 
 def across_seeds(records: list[dict]) -> str:
     """Table IV over several runs that differ only in the training seed of their checkpoints: per
     planner (a checkpoint's model name), the mean over the runs of each run's mean over scenarios,
     ± the standard deviation over the runs (the reference planners are the same in every run)."""
-    by_name: dict[str, list[dict]] = {}
-    for record in records:
-        for label, s in summary(record).items():
-            by_name.setdefault(label.split(" (")[0], []).append(s)
+    by_name = summaries_by_model(records)
     names = list(by_name)
     rows: list[tuple[str, str, Callable[[dict], float | None]]] = [
         (section, label, lambda s, key=key: s["table_iv"][key]) for section, label, key in TABLE_IV]
