@@ -155,7 +155,8 @@ def test_the_kernel_builds_into_the_kernel_folder(monkeypatch, tmp_path):
     edge_kernel._library.cache_clear()
     try:
         assert edge_kernel.available(), edge_kernel.unavailable_reason()
-        assert [p.suffix for p in tmp_path.iterdir()] == [".so"]  # no temporary files left
+        # the library and the sidecar recording its sha256; no temporary files left
+        assert sorted(p.suffix for p in tmp_path.iterdir()) == [".json", ".so"]
     finally:
         edge_kernel._library.cache_clear()
 

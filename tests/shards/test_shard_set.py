@@ -19,6 +19,7 @@ from tests.shards import sample, write_set
 from tofg_data.shards import (Manifest, ShardEntry, ShardFormatError, ShardReader, ShardSet, ShardWriter,
                               verify_shards, write_manifest)
 from tofg_data.shards import shard_set as shard_set_module
+from tofg_data.shards.shard_set import DOWNLOADS_DIR
 
 LAYOUT = {"train": [4, 3, 5, 2, 0, 6], "val": [3]}  # 20 train samples in 6 shards, one of them empty
 
@@ -209,7 +210,7 @@ def test_http_read_cache_hit_on_second_open(served, tmp_path):
                                                            .samples("train", shuffle_seed=3))
     assert int(ss.get("val", 2)["id"]) == 2
     assert server.gets(".tofg") == 7
-    assert (cache / "train" / "shard-00003.tofg").read_bytes() == (root / "train" / "shard-00003.tofg").read_bytes()
+    assert (cache / DOWNLOADS_DIR / "train" / "shard-00003.tofg").read_bytes() == (root / "train" / "shard-00003.tofg").read_bytes()
     shard_set_module._VERIFIED.clear()  # as a new process would
     again = ShardSet.open(server.url + "/", cache_dir=cache)
     assert ids(again.samples("train")) == list(range(20))
@@ -227,18 +228,18 @@ def test_http_checksum_mismatch_refused_and_nothing_cached(served, tmp_path):
     with pytest.raises(ShardFormatError, match=rf"{server.url}/train/shard-00001\.tofg: sha256 mismatch: the manifest "
                                                r"says [0-9a-f]{64}, the server sent [0-9a-f]{64}; nothing cached"):
         ss.get("train", 4)
-    assert sorted(p.name for p in (tmp_path / "cache" / "train").iterdir()) == ["shard-00000.tofg"]
+    assert sorted(p.name for p in (tmp_path / "cache" / DOWNLOADS_DIR / "train").iterdir()) == ["shard-00000.tofg"]
     path.write_bytes(data + b"more")
     with pytest.raises(ShardFormatError, match=r"shard-00001\.tofg: server sends more than the \d+ bytes the manifest"):
         ss.get("train", 4)
-    assert sorted(p.name for p in (tmp_path / "cache" / "train").iterdir()) == ["shard-00000.tofg"]
+    assert sorted(p.name for p in (tmp_path / "cache" / DOWNLOADS_DIR / "train").iterdir()) == ["shard-00000.tofg"]
 
 
 def test_damaged_cached_copy_is_fetched_again(served, tmp_path):
     root, server = served
     cache = tmp_path / "cache"
     ShardSet.open(server.url, cache_dir=cache).get("val", 0)
-    cached = cache / "val" / "shard-00000.tofg"
+    cached = cache / DOWNLOADS_DIR / "val" / "shard-00000.tofg"
     cached.write_bytes(cached.read_bytes()[::-1])  # same size; and a new mtime (set: timestamps are coarse)
     os.utime(cached, ns=(1, 1))
     shard_set_module._VERIFIED.clear()

@@ -23,6 +23,9 @@ _CHUNK = 8 << 20
 # what the cache of one remote set may hold, downloads included: a server can never write more
 DEFAULT_CACHE_MAX_BYTES = 64 * 10**9
 _MARKERS = ".verified"  # cache subfolder; shard paths never start with a dot, so never collide
+# the cache subfolder that downloaded files live in, and nothing else: whatever path a manifest lists, a
+# download lands under it, never where other tools look (a --cache-dir of ~/.cache/tofg holds the kernels)
+DOWNLOADS_DIR = "downloaded-shards"
 
 # (real path, inode, size, mtime_ns, sha256) of files hashed in this process: each is hashed at most once
 _VERIFIED: set[tuple[str, int, int, int, str]] = set()
@@ -218,12 +221,21 @@ class ShardSet:
         """The open reader of ``entry``, fetched and verified on first use."""
         reader = self._readers.get(entry.file)
         if reader is None:
-            # fetch verified the whole file's sha256: the frames' crc32s would check the same bytes again
-            reader = ShardReader(self.fetch(entry), check_frames=False)
-            if len(reader) != entry.samples:
-                reader.close()
-                raise ShardFormatError(self._location.name(entry.file),
-                                       f"holds {len(reader)} samples, the manifest says {entry.samples}")
+            path = self.fetch(entry)
+            try:
+                # fetch verified the whole file's sha256: the frames' crc32s would check the same bytes again
+                reader = ShardReader(path, check_frames=False)
+                if len(reader) != entry.samples:
+                    reader.close()
+                    raise ShardFormatError(self._location.name(entry.file),
+                                           f"holds {len(reader)} samples, the manifest says {entry.samples}")
+            except ShardFormatError:
+                if self._location.root is None:  # a download refused as not a shard is not kept
+                    path.unlink(missing_ok=True)
+                    marker = self._marker(entry)
+                    if marker is not None:
+                        marker.unlink(missing_ok=True)
+                raise
             self._readers[entry.file] = reader
         return reader
 
@@ -243,7 +255,7 @@ class ShardSet:
             self._verify(path, entry, where)
             return path
         assert self.cache_dir is not None  # __init__ requires one for a remote set
-        path = self.cache_dir / entry.file
+        path = self.cached_path(entry)
         if path.exists():
             try:
                 self._verify(path, entry, where)
@@ -265,6 +277,11 @@ class ShardSet:
                                               f"{digest}; nothing cached")
         self._remember(path, entry)
         return path
+
+    def cached_path(self, entry: ShardEntry) -> Path:
+        """Where the cache of a remote set keeps the download of ``entry``."""
+        assert self.cache_dir is not None
+        return self.cache_dir / DOWNLOADS_DIR / entry.file
 
     def _marker(self, entry: ShardEntry) -> Path | None:
         return None if self.cache_dir is None else self.cache_dir / _MARKERS / f"{entry.sha256}.json"

@@ -13,20 +13,38 @@ Threads: the rows are split into as many ranges as torch has intra-op threads, b
 and the ranges run on a thread pool; ctypes releases the GIL during each call.
 
 Compilation: ``$CC`` (else ``cc``) with ``-O3 -march=native``, about a second, into
-``$TOFG_KERNEL_DIR`` (default ``$XDG_CACHE_HOME/tofg/kernels``, else ``~/.cache/tofg/kernels``), one
-file per source, flags, compiler and CPU, so a home folder shared by different machines is safe. When
-no compiler works, ``available()`` is False with the reason in ``unavailable_reason()``, and the layer
-falls back to the torch form (same results to float rounding)."""
+``$TOFG_KERNEL_DIR`` (default, also when it is empty: ``$XDG_CACHE_HOME/tofg/kernels``, else
+``~/.cache/tofg/kernels``), one build per source, flags, compiler and CPU (the key), so a home folder
+shared by different machines is safe. When no compiler works, ``available()`` is False with the
+reason in ``unavailable_reason()``, and the layer falls back to the torch form (same results to float
+rounding).
+
+Only code built here is loaded. The folder must be private: a real folder (made 0700) owned by this
+user and writable by no one else, not inside a shard cache's downloads, checked on every load. A
+build records the sha256 of the library it wrote in a sidecar, ``edge_kernel-<key>.json``, written
+atomically beside it once the library is in place, which names the library (a fresh random name
+per build). A load opens the library that the sidecar names, checks that it is a regular file owned
+by this user, writable by no one else, of the recorded size and sha256, and has ctypes load that
+same open file (``/proc/self/fd/N``: what was checked is what is loaded; always an absolute path,
+never a bare name that ``LD_LIBRARY_PATH`` would resolve). A file at any other name is never loaded;
+a library that fails the checks is rebuilt into a fresh name, with a warning; a folder that is not
+private makes the kernel unavailable (the torch form, with a warning; ``"fused"`` refuses, saying
+why)."""
 
 from __future__ import annotations
 
 import ctypes
 import hashlib
+import json
 import os
 import platform
+import re
+import secrets
 import shutil
+import stat
 import subprocess
 import tempfile
+import warnings
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import cache
@@ -35,6 +53,9 @@ from pathlib import Path
 import numpy as np
 import torch
 from torch import Tensor
+
+from tofg_data.atomic_files import write_text_atomic
+from tofg_data.shards.shard_set import DOWNLOADS_DIR
 
 SOURCE = Path(__file__).with_name("edge_kernel.c")
 FLAGS = ("-O3", "-march=native", "-fopenmp-simd", "-fPIC", "-shared", "-std=c11")
@@ -105,46 +126,159 @@ def _cpu_signature() -> str:
     return "\n".join(sorted(set(lines)))
 
 
-def _cache_dir() -> Path:
-    if "TOFG_KERNEL_DIR" in os.environ:
-        return Path(os.environ["TOFG_KERNEL_DIR"])
+def kernel_dir() -> Path:
+    """The folder of built kernels, absolute: ``$TOFG_KERNEL_DIR`` unless it is unset or empty, else
+    ``$XDG_CACHE_HOME/tofg/kernels``, else ``~/.cache/tofg/kernels``."""
+    chosen = os.environ.get("TOFG_KERNEL_DIR")
+    if chosen:
+        return Path(chosen).expanduser().absolute()
     base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
-    return base / "tofg" / "kernels"
+    return base.absolute() / "tofg" / "kernels"
 
 
 def _compiler() -> str:
     return os.environ.get("CC") or "cc"
 
 
+def kernel_key(compiler: str) -> str | None:
+    """The key of a build of this source with ``compiler`` for this CPU (None if ``compiler
+    --version`` fails)."""
+    try:
+        version = subprocess.run([compiler, "--version"], capture_output=True, text=True, timeout=30).stdout
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return hashlib.sha256("\0".join([SOURCE.read_text(), *FLAGS, version, _cpu_signature()]).encode()).hexdigest()[:16]
+
+
+def sidecar_path(folder: Path, key: str) -> Path:
+    """The sidecar that names (and holds the sha256 of) the library built for ``key``."""
+    return folder / f"edge_kernel-{key}.json"
+
+
+class _Untrusted(Exception):
+    """A kernel file that must not be loaded, and why."""
+
+
+class _NotBuilt(Exception):
+    """No build of this key is recorded in the folder yet."""
+
+
+def _not_ours(st: os.stat_result) -> str | None:
+    # what a file or folder must be for its content to be ours alone: owned by us, writable by no one else
+    if st.st_uid != os.getuid():
+        return f"owned by uid {st.st_uid}, not this user ({os.getuid()})"
+    if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+        return f"writable by others (mode {stat.S_IMODE(st.st_mode):o})"
+    return None
+
+
+def _private_folder(folder: Path) -> str | None:
+    """Why ``folder`` is not a private kernel folder (None if it is); creates it (0700) if missing."""
+    if DOWNLOADS_DIR in folder.parts:
+        return f"{folder} is inside a shard cache's downloads ({DOWNLOADS_DIR}/); set TOFG_KERNEL_DIR elsewhere"
+    try:
+        folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+        st = os.lstat(folder)
+    except OSError as exc:
+        return f"could not make the kernel folder {folder}: {exc}"
+    if not stat.S_ISDIR(st.st_mode):
+        return f"the kernel folder {folder} is not a folder (a link or a file)"
+    reason = _not_ours(st)
+    return None if reason is None else f"the kernel folder {folder} is {reason}; nothing in it is loaded"
+
+
+def _load_verified(folder: Path, key: str) -> ctypes.CDLL:
+    """The library the sidecar of ``key`` names, loaded after its checks (``_Untrusted`` if any fails)."""
+    sidecar = sidecar_path(folder, key)
+    try:
+        with open(sidecar, "rb", opener=lambda p, flags: os.open(p, flags | os.O_NOFOLLOW)) as f:
+            reason = _not_ours(os.fstat(f.fileno()))
+            if reason is not None:
+                raise _Untrusted(f"{sidecar} is {reason}")
+            record = json.loads(f.read(4096))
+        name, size, digest = record["file"], record["bytes"], record["sha256"]
+    except FileNotFoundError:
+        raise _NotBuilt from None
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise _Untrusted(f"{sidecar}: not a build record ({exc})") from None
+    if not isinstance(name, str) or not re.fullmatch(rf"edge_kernel-{key}-[0-9a-f]{{16}}\.so", name):
+        raise _Untrusted(f"{sidecar} names {name!r}, not a library of this key")
+    path = folder / name
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
+    except OSError as exc:
+        raise _Untrusted(f"{path}: {exc.strerror}") from None
+    try:
+        st = os.fstat(fd)
+        reason = "not a regular file" if not stat.S_ISREG(st.st_mode) else _not_ours(st)
+        if reason is None and st.st_size != size:
+            reason = f"{st.st_size} bytes, the build recorded {size}"
+        if reason is None:
+            with open(fd, "rb", closefd=False) as f:
+                actual = hashlib.file_digest(f, "sha256").hexdigest()
+            if actual != digest:
+                reason = f"sha256 {actual}, the build recorded {digest}"
+        if reason is not None:
+            raise _Untrusted(f"{path} is {reason}")
+        # the very file checked, by its descriptor: a rename or rewrite after the check changes nothing
+        by_fd = f"/proc/self/fd/{fd}"
+        return ctypes.CDLL(by_fd if os.path.exists(by_fd) else str(path))
+    finally:
+        os.close(fd)
+
+
+def _build(folder: Path, key: str, compiler: str) -> str | None:
+    """Build the library into a fresh name in ``folder`` and record it (why not, as a str)."""
+    target = folder / f"edge_kernel-{key}-{secrets.token_hex(8)}.so"
+    try:
+        # built beside the target and renamed: a concurrent first use never loads half a file
+        with tempfile.TemporaryDirectory(dir=folder) as tmp:
+            built = Path(tmp) / target.name
+            run = subprocess.run([compiler, *FLAGS, "-o", str(built), str(SOURCE), "-lm"],
+                                 capture_output=True, text=True, timeout=300)
+            if run.returncode:
+                return f"{compiler} failed on {SOURCE.name}: {run.stderr.strip()[-2000:]}"
+            os.chmod(built, 0o700)
+            with open(built, "rb") as f:
+                digest = hashlib.file_digest(f, "sha256").hexdigest()
+            size = built.stat().st_size
+            os.replace(built, target)
+        # after the library is in place, so a sidecar never names a missing or half-written file
+        write_text_atomic(sidecar_path(folder, key),
+                          json.dumps({"file": target.name, "bytes": size, "sha256": digest}) + "\n")
+    except (OSError, subprocess.SubprocessError) as exc:
+        return f"could not build {target}: {exc}"
+    return None
+
+
 @cache
 def _library() -> ctypes.CDLL | str:
-    """The loaded kernel, or why it could not be built (a str)."""
+    """The loaded kernel, or why it could not be built or trusted (a str)."""
     compiler = _compiler()
     if shutil.which(compiler) is None:
         return f"no C compiler ({compiler!r} not found; set CC)"
+    key = kernel_key(compiler)
+    if key is None:
+        return f"{compiler} --version failed"
+    folder = kernel_dir()
+    reason = _private_folder(folder)
+    if reason is not None:
+        return reason
     try:
-        version = subprocess.run([compiler, "--version"], capture_output=True, text=True, timeout=30).stdout
-    except (OSError, subprocess.SubprocessError) as exc:
-        return f"{compiler} --version failed: {exc}"
-    key = hashlib.sha256("\0".join([SOURCE.read_text(), *FLAGS, version, _cpu_signature()]).encode()).hexdigest()
-    target = _cache_dir() / f"edge_kernel-{key[:16]}.so"
-    if not target.exists():
-        try:
-            target.parent.mkdir(parents=True, exist_ok=True)
-            # built beside the target and renamed: a concurrent first use never loads half a file
-            with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
-                built = Path(tmp) / target.name
-                run = subprocess.run([compiler, *FLAGS, "-o", str(built), str(SOURCE), "-lm"],
-                                     capture_output=True, text=True, timeout=300)
-                if run.returncode:
-                    return f"{compiler} failed on {SOURCE.name}: {run.stderr.strip()[-2000:]}"
-                os.replace(built, target)
-        except (OSError, subprocess.SubprocessError) as exc:
-            return f"could not build {target}: {exc}"
+        return _load_verified(folder, key)
+    except _NotBuilt:
+        pass
+    except _Untrusted as untrusted:
+        warnings.warn(f"fused edge kernel: {untrusted}; not loaded, building it again", stacklevel=2)
+    except OSError as exc:  # checked, yet the loader refuses it (another architecture, a noexec mount)
+        return f"could not load the kernel built in {folder}: {exc}"
+    failed = _build(folder, key, compiler)
+    if failed is not None:
+        return failed
     try:
-        return ctypes.CDLL(str(target))
-    except OSError as exc:
-        return f"could not load {target}: {exc}"
+        return _load_verified(folder, key)
+    except (_NotBuilt, _Untrusted, OSError) as exc:
+        return f"the kernel just built in {folder} does not load: {exc or 'its record is gone'}"
 
 
 def available() -> bool:
