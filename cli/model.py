@@ -115,6 +115,8 @@ def evaluate(
                                          help="Instead of a checkpoint, a reference predictor: constant-velocity, "
                                               "constant-turn-rate or stationary."),
     split: str = typer.Option("test", "--split", help="Split to evaluate."),
+    out: Path | None = typer.Option(None, "--out", help="JSON file to write a checkpoint's result to (default: "
+                                                        "none; nothing is written beside the checkpoint)."),
     batch_size: int | None = typer.Option(None, "--batch-size", min=1,
                                           help="Samples per batch (default: the training one)."),
     workers: int = typer.Option(0, "--workers", min=0, help="DataLoader workers."),
@@ -127,20 +129,23 @@ def evaluate(
     A checkpoint, or a reference predictor (--model): ADE, FDE (m), AHE, FHE (rad), and minADE /
     minFDE over the proposals of a multi-mode model.
 
-    A checkpoint's result is written to <checkpoint dir>/eval-<split>.json. Shards built with
-    another TOFG config than the checkpoint's model was trained on are refused, naming the
-    differing fields.
+    A checkpoint's result is written to --out (as JSON) when given, checked to be writable
+    before evaluating. Shards built with another TOFG config than the checkpoint's model was
+    trained on are refused, naming the differing fields.
     """
     from tofg_model.evaluate import evaluate_checkpoint, evaluate_reference, metrics_table
 
     if (checkpoint is None) == (reference is None):
         _error("give either --checkpoint or --model (a reference predictor)")
         raise typer.Exit(2)
+    if out is not None and checkpoint is None:
+        _error("--out: only a checkpoint's result is written; a reference predictor's is printed")
+        raise typer.Exit(2)
     cache = {"cache_dir": cache_dir, "cache_max_bytes": cache_max_bytes(console, cache_max_gb)}
     try:
         if checkpoint is not None:
             result = evaluate_checkpoint(checkpoint, shards, split, device=device, batch_size=batch_size,
-                                         workers=workers, **cache)
+                                         workers=workers, out=out, **cache)
         else:
             result = evaluate_reference(reference, shards, split, device=device,
                                         batch_size=16 if batch_size is None else batch_size, workers=workers, **cache)
@@ -148,8 +153,8 @@ def evaluate(
         _error(exc)
         raise typer.Exit(2) from None
     console.print(metrics_table(result, f"{checkpoint or reference} on {split}"))
-    if checkpoint is not None:
-        console.print(f"written: {checkpoint.parent / f'eval-{split}.json'}")
+    if out is not None:
+        console.print(f"written: {out}")
 
 
 @app.command()

@@ -32,6 +32,7 @@ import numpy as np
 import torch
 
 from tofg_data.atomic_files import atomic_output, write_text_atomic
+from tofg_data.output_folders import claim_folder
 from tofg_data.shards.shard_set import DEFAULT_CACHE_MAX_BYTES, ShardSet
 from tofg_data.tofg.factorised import materialiser
 from tofg_data.tofg.sample import decode_provenance
@@ -138,6 +139,7 @@ def compare(shards: str | Path, out: Path, config: CompareConfig = CompareConfig
     predictors on the same split, and write the report into ``out``. ``cache_dir``,
     ``cache_max_bytes``: as in ``ShardSet.open``."""
     out = Path(out)
+    claim_folder(out, "tofg-model compare")  # compare.* and runs/ are replaced: only in a folder of ours
     cache = {"cache_dir": cache_dir, "cache_max_bytes": cache_max_bytes}
     with ShardSet.open(shards, **cache) as shard_set:
         split = config.split if config.split in shard_set.splits else "val"
@@ -157,7 +159,7 @@ def compare(shards: str | Path, out: Path, config: CompareConfig = CompareConfig
             result = train(shards, run, config.train_config(name, seed), resume=(run / "last.pt").exists(),
                            device=device, console=console, **cache)
             evaluated = evaluate_checkpoint(run / "best.pt", shards, split, device=device, workers=config.workers,
-                                            **cache)
+                                            out=run / f"eval-{split}.json", **cache)
             per_seed[str(seed)] = _errors(evaluated)
             best_epochs[str(seed)] = result.best_epoch
             epochs = read_metrics(run / "metrics.jsonl")

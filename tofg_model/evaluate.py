@@ -1,11 +1,14 @@
 """Evaluation: the imitation loss and the paper's ADE / FDE (m) and AHE / FHE (rad) of a model over
 a whole split, every sample once, summed over DDP ranks; ``evaluate_checkpoint`` for a saved run
-(refusing shards of another TOFG config) writing ``<checkpoint dir>/eval-<split>.json``."""
+(refusing shards of another TOFG config), writing its result only where it is told."""
 
 from __future__ import annotations
 
+import errno
 import json
 import math
+import os
+import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -77,13 +80,17 @@ def run_evaluation(model: nn.Module, loader: DataLoader, dist: Dist, split: str,
 
 def evaluate_checkpoint(checkpoint_path: Path, shards: str | Path, split: str = "test", *, device: str = "auto",
                         batch_size: int | None = None, workers: int = 0, cache_dir: Path | None = None,
-                        cache_max_bytes: int = DEFAULT_CACHE_MAX_BYTES, dist: Dist | None = None) -> EvalResult:
-    """Evaluate a saved checkpoint on ``split`` of ``shards`` and write the result (plus what was
-    evaluated) to ``<checkpoint dir>/eval-<split>.json``. Refuses, naming the differing fields,
-    shards built with another TOFG config. ``batch_size`` defaults to the training one.
-    ``cache_dir``, ``cache_max_bytes``: as in ``ShardSet.open``. Under
-    ``torchrun`` pass the run's ``dist`` (every rank calls it; rank 0 writes)."""
+                        cache_max_bytes: int = DEFAULT_CACHE_MAX_BYTES, dist: Dist | None = None,
+                        out: Path | None = None) -> EvalResult:
+    """Evaluate a saved checkpoint on ``split`` of ``shards``; with ``out``, write the result (plus
+    what was evaluated) there as JSON, after checking that it can be written before evaluating
+    (nothing is ever written beside the checkpoint unasked: it may be someone else's folder).
+    Refuses, naming the differing fields, shards built with another TOFG config. ``batch_size``
+    defaults to the training one. ``cache_dir``, ``cache_max_bytes``: as in ``ShardSet.open``.
+    Under ``torchrun`` pass the run's ``dist`` (every rank calls it; rank 0 writes)."""
     own = dist is None
+    if out is not None:
+        check_writable(Path(out))
     dist = start(device) if own else dist
     try:
         checkpoint = load_checkpoint(checkpoint_path)
@@ -97,12 +104,11 @@ def evaluate_checkpoint(checkpoint_path: Path, shards: str | Path, split: str = 
                                 world_size=dist.world_size, num_workers=workers)
             result = run_evaluation(model, make_loader(data, pin_memory=dist.device.type == "cuda"), dist, split,
                                     train_config["heading_weight"])
-        if dist.is_main:
+        if dist.is_main and out is not None:
             record = {**result.to_dict(), "checkpoint": str(checkpoint_path), "shards": shard_set.location,
                       "model": checkpoint["model"]["name"], "epoch": checkpoint["progress"]["epoch"],
                       "config_hash": shard_set.manifest.config_hash}
-            write_text_atomic(Path(checkpoint_path).parent / f"eval-{split}.json",
-                              json.dumps(record, indent=2, sort_keys=True) + "\n")
+            write_text_atomic(Path(out), json.dumps(record, indent=2, sort_keys=True) + "\n")
         return result
     finally:
         if own:
@@ -123,6 +129,23 @@ def evaluate_reference(name: str, shards: str | Path, split: str = "test", *, de
             return run_evaluation(build_model(name).to(dist.device), make_loader(data), dist, split)
     finally:
         stop(dist)
+
+
+def check_writable(path: Path) -> None:
+    """Refuse (``OSError`` naming it) an output file whose folder is missing or cannot take a new
+    file, or that is a folder: found by creating and removing a file there, which also catches a
+    read-only mount (a permission check alone does not, for root)."""
+    if path.is_dir():
+        raise IsADirectoryError(errno.EISDIR, "is a folder; name the JSON file to write", str(path))
+    folder = path.parent
+    if not folder.is_dir():
+        raise FileNotFoundError(errno.ENOENT, "no such folder to write the result into", str(folder))
+    try:
+        fd, probe = tempfile.mkstemp(dir=folder, prefix=f".{path.name}.probe-")
+    except OSError as exc:
+        raise type(exc)(exc.errno, f"cannot write the result there ({exc.strerror})", str(folder)) from None
+    os.close(fd)
+    os.unlink(probe)
 
 
 def require_samples(shard_set: ShardSet, split: str) -> None:

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from tofg_data.atomic_files import write_text_atomic
+from tofg_data.output_folders import claim_folder, remove_owned_folder
 from tofg_data.shards.shard_set import ShardSet
 
 # the checkpoints driven in closed loop, in Table IV's order
@@ -114,6 +115,7 @@ def reproduce(out: Path, budget: str = "cpu", results: Path | None = None, worke
     if budget not in REPRODUCTIONS:
         raise ValueError(f"unknown budget {budget!r}; choose one of {', '.join(REPRODUCTIONS)}")
     out, results = Path(out), Path(results or out)
+    claim_folder(out, "tofg-model reproduce")  # before anything is written or removed in it
     done = out / "_stages"
     done.mkdir(parents=True, exist_ok=True)
     bin_dir = Path(sys.executable).parent
@@ -122,8 +124,8 @@ def reproduce(out: Path, budget: str = "cpu", results: Path | None = None, worke
         if marker.exists():
             echo(f"== {stage}: done before ({marker})")
             continue
-        if stage == "synth" and (out / "nuplan").exists():  # synth writes whole logs only from scratch
-            shutil.rmtree(out / "nuplan")
+        if stage == "synth":  # synth writes whole logs only from scratch: an unfinished world goes, if ours
+            remove_owned_folder(out / "nuplan")
         echo(f"== {stage}: {' '.join(argv)}")
         start = time.perf_counter()
         subprocess.run([str(bin_dir / argv[0]), *argv[1:]], check=True)

@@ -42,6 +42,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from torch.nn.parallel import DistributedDataParallel
 
 from tofg_data.atomic_files import atomic_output, write_text_atomic
+from tofg_data.output_folders import claim_folder
 from tofg_data.shards.shard_set import DEFAULT_CACHE_MAX_BYTES, ShardSet
 from tofg_model.checkpoint import (bounded_model, check_shards, data_identity, load_checkpoint, load_weights,
                                    save_checkpoint)
@@ -55,6 +56,8 @@ from tofg_model.pictures import MISSING, pyplot
 from tofg_model.schedule import SCHEDULES, learning_rate
 
 LAST, BEST, METRICS_FILE, PLOT = "last.pt", "best.pt", "metrics.jsonl", "loss.png"
+# the values of a metrics.jsonl line besides its epoch that are read back (the curves, compare's tables)
+METRIC_NUMBERS = ("train_loss", "val_loss", "val_ade", "val_fde", "seconds")
 RESUMABLE = ("epochs",)  # what a resumed run may change: the rest fix its model, data order and steps
 
 
@@ -194,11 +197,14 @@ def train(shards: str | Path, out: Path, config: TrainConfig | None = None, *, r
 
 def _train(shards: str | Path, out: Path, config: TrainConfig | None, resume: bool, dist: Dist,
            cache_dir: Path | None, cache_max_bytes: int, console: Console | None, stops: StopRequests) -> TrainResult:
-    with ShardSet.open(shards, cache_dir=cache_dir, cache_max_bytes=cache_max_bytes) as shard_set:
-        checkpoint = _resume_point(out, config, dist, shard_set) if resume else None
-        if checkpoint is None and (out / LAST).exists():
+    if not resume:
+        if (out / LAST).exists():
             raise FileExistsError(f"{out} already holds a run ({LAST}): pass --resume to continue it, or choose "
                                   "another --out")
+        # best.pt, metrics.jsonl, loss.png and eval-*.json are replaced as the run goes: only in a folder of ours
+        claim_folder(out, "tofg-model train")
+    with ShardSet.open(shards, cache_dir=cache_dir, cache_max_bytes=cache_max_bytes) as shard_set:
+        checkpoint = _resume_point(out, config, dist, shard_set) if resume else None
         config = TrainConfig.from_dict(checkpoint["train_config"]) if config is None else config
         for split in (config.train_split, config.val_split):
             require_samples(shard_set, split)
@@ -217,7 +223,7 @@ def _train(shards: str | Path, out: Path, config: TrainConfig | None, resume: bo
     if has_test and (out / BEST).exists():
         test = evaluate_checkpoint(out / BEST, shards, config.test_split, batch_size=config.batch_size,
                                    workers=config.workers, cache_dir=cache_dir, cache_max_bytes=cache_max_bytes,
-                                   dist=dist)
+                                   dist=dist, out=out / f"eval-{config.test_split}.json")
         if console is not None:
             console.print(metrics_table(test, f"{out / BEST} (epoch {run.best['epoch']}) on {config.test_split}"))
     if console is not None:
@@ -372,10 +378,33 @@ def _write_metrics(path: Path, records: list[dict[str, Any]]) -> None:
 
 
 def read_metrics(path: Path) -> list[dict[str, Any]]:
-    """The lines of a ``metrics.jsonl`` (none if it is missing)."""
+    """The lines of a ``metrics.jsonl`` (none if it is missing), each checked to be an epoch's
+    record: a ``ValueError`` naming the file and line otherwise."""
     if not path.exists():
         return []
-    return [json.loads(line) for line in path.read_text(encoding="utf-8").splitlines() if line.strip()]
+    records = []
+    for number, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
+        if line.strip():
+            records.append(_metrics_record(line, f"{path}: line {number}"))
+    return records
+
+
+def _metrics_record(line: str, where: str) -> dict[str, Any]:
+    """One line of ``metrics.jsonl``: a JSON object whose ``epoch`` is an int >= 1 and whose values
+    that are read back (``METRIC_NUMBERS``) are numbers."""
+    try:
+        record = json.loads(line)
+    except ValueError as exc:
+        raise ValueError(f"{where}: not JSON ({exc})") from None
+    if not isinstance(record, dict):
+        raise ValueError(f"{where}: not a JSON object of an epoch's metrics")
+    epoch = record.get("epoch")
+    if type(epoch) is not int or epoch < 1:
+        raise ValueError(f"{where}: 'epoch' is {epoch!r}, not an integer >= 1")
+    bad = [k for k in METRIC_NUMBERS if type(record.get(k)) not in (int, float)]
+    if bad:
+        raise ValueError(f"{where}: not a number: {', '.join(f'{k!r} ({record.get(k)!r})' for k in bad)}")
+    return record
 
 
 def plot_curves(metrics: Path, png: Path) -> bool:

@@ -18,6 +18,7 @@ from typer.testing import CliRunner
 
 from cli.model import app
 from tests.model.test_dataset import FAST, world_sample, write_shard_set
+from tofg_data.output_folders import MARKER
 from tofg_data.shards import ShardSet
 from tofg_data.tofg.config import preset
 from tofg_data.tofg.factorised import materialise
@@ -72,7 +73,8 @@ def test_cli_train_writes_the_run_and_evaluate_prints_the_table(shard_root, tmp_
                                       "--lr", "1e-3", "--workers", "0", "--model-config", json.dumps(TINY),
                                       "--cache-dir", str(tmp_path / "cache"), "--device", "cpu"])
     assert result.exit_code == 0, result.output
-    assert {p.name for p in run.iterdir()} == {"last.pt", "best.pt", "metrics.jsonl", "loss.png", "eval-test.json"}
+    assert {p.name for p in run.iterdir()} == {"last.pt", "best.pt", "metrics.jsonl", "loss.png", "eval-test.json",
+                                              MARKER}
     lines = metrics_lines(run)
     assert [r["epoch"] for r in lines] == [1, 2] and all(set(r) == METRIC_KEYS for r in lines)
     assert all(r["train_samples"] == 16 and r["val_samples"] == 5 for r in lines)
@@ -101,8 +103,10 @@ def test_cli_train_writes_the_run_and_evaluate_prints_the_table(shard_root, tmp_
     assert saved["samples"] == 3 and saved["split"] == "test" and saved["epoch"] == best_epoch
 
     shown = CliRunner().invoke(app, ["evaluate", "--shards", str(shard_root), "--checkpoint", str(run / "best.pt"),
-                                     "--split", "val", "--cache-dir", str(tmp_path / "cache"), "--device", "cpu"])
+                                     "--split", "val", "--cache-dir", str(tmp_path / "cache"), "--device", "cpu",
+                                     "--out", str(run / "eval-val.json")])
     assert shown.exit_code == 0, shown.output
+    assert f"written: {run / 'eval-val.json'}" in " ".join(shown.output.split())
     val = json.loads((run / "eval-val.json").read_text())
     assert val["samples"] == 5 and val["loss"] == pytest.approx(best["best"]["val_loss"], rel=1e-5)
     for name in ("ADE", "FDE", "AHE", "FHE"):

@@ -22,6 +22,7 @@ from tofg_data.build.shard_job import BUILD_STATE, STORAGE, ShardJob, ShardResul
 from tofg_data.executors import make_executor
 from tofg_data.executors.progress import ProgressCallback, progress_queue
 from tofg_data.ingest.layout import read_marker, require_scenes
+from tofg_data.output_folders import claim_folder
 from tofg_data.shards.format import ZSTD_DEFAULT_LEVEL, compressor, encode_sample
 from tofg_data.shards.manifest import Failure, Manifest, ShardEntry, config_hash, write_manifest
 from tofg_data.tofg.config import TofgConfig
@@ -73,6 +74,7 @@ def build_shards(scenes: Path, scenarios: Path, out: Path, config: BuildConfig =
     scenes, out = Path(scenes), Path(out)
     require_scenes(scenes)
     table = read_scenarios(Path(scenarios), config.splits)
+    claim_folder(out, "tofg-data build")  # shards, _build/ and manifest.json go only into a folder of ours
     cache_dir = out / BUILD_STATE / "static"
     executor = make_executor(config.executor, config.workers, config.address)
     locations = sorted(set(table["location"].to_list()))

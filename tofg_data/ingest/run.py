@@ -15,6 +15,7 @@ from tofg_data.executors.progress import ProgressCallback, progress_queue
 from tofg_data.ingest import layout
 from tofg_data.ingest import scene_schema as S
 from tofg_data.ingest.fingerprint import Fingerprint, fingerprint
+from tofg_data.output_folders import claim_folder
 from tofg_data.ingest.ingest_log import FAILED, OK, SKIPPED, LogJob, LogOutcome, check_map, ingest_log
 from tofg_data.ingest.scene_tables import map_scene_tables
 from tofg_data.nuplan.errors import NuPlanFormatError
@@ -101,7 +102,7 @@ def ingest(inputs: Sequence[Path], maps_root: Path, out: Path, config: IngestCon
     t0 = time.perf_counter()
     out, maps_root = Path(out), Path(maps_root)
     logs = find_logs(inputs)
-    out.mkdir(parents=True, exist_ok=True)
+    claim_folder(out, "tofg-data ingest")  # it replaces and removes log partitions: only in a folder of ours
     layout.clean_stale_staging(out)
     outcomes = []
     maps: dict[str, Future[None]] = {}

@@ -26,6 +26,7 @@ from tofg_data.executors import make_executor
 from tofg_data.executors.progress import ProgressCallback, progress_queue
 from tofg_data.nuplan.locations import LOCATIONS, Location, location
 from tofg_data.nuplan.map_writer import write_maps_root
+from tofg_data.output_folders import claim_folder
 from tofg_data.synth.city import City, CityConfig, build_city
 from tofg_data.synth.log_tables import LogStats, write_log
 from tofg_data.synth.map_export import city_layers
@@ -119,6 +120,7 @@ def generate(out: Path, config: SynthConfig, workers: int = 1,
     """Write maps for all four locations, ``config.logs`` logs and ``synth.json`` under ``out``;
     ``on_progress(log, done, total, stage)`` follows each log as it is simulated."""
     out = Path(out)
+    claim_folder(out, "tofg-data synth")  # never over a real nuPlan folder's maps and logs
     write_maps_root(out / MAPS_DIR, {loc.map_name: city_layers(city_of(config, loc)) for loc in LOCATIONS})
     logs_dir = out / LOGS_DIR
     logs_dir.mkdir(parents=True, exist_ok=True)

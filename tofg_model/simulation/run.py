@@ -14,6 +14,7 @@ from pathlib import Path
 import torch
 
 from tofg_data.executors import make_executor
+from tofg_data.output_folders import claim_folder
 from tofg_data.executors.progress import progress_queue
 from tofg_data.scenes.scene_log import SceneLog
 from tofg_data.tofg.config import TofgConfig
@@ -136,6 +137,7 @@ def simulate(scenes: Path, scenarios: Path, planners: tuple[str, ...], out: Path
         raise ValueError("no planners: name reference planners and / or checkpoints")
     checkpoints = {spec: load_checkpoint(Path(spec)) for spec in planners if spec not in REFERENCE_PLANNERS}
     labels = planner_labels(checkpoints, tuple(planners))
+    claim_folder(out, "tofg-model simulate")  # simulate.*, _static/: only into a folder of ours
     tofgs = [TofgConfig.from_dict(saved["data"]["tofg"]) for saved in checkpoints.values()]
     history = max(tofgs, key=lambda c: c.history_s, default=TofgConfig())  # the longest any planner reads
     rows = draw_scenarios(scenes, scenarios, split, config, history)
