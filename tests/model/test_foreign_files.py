@@ -1,7 +1,7 @@
 """Other people's files are never replaced (issue 25, case 3): ``train --out`` refuses a folder that
 holds files it did not create unless it is resuming its own run; ``evaluate`` writes only to the
 ``--out`` it is given, checked before the evaluation starts; a foreign ``metrics.jsonl`` line is a
-named error, not a traceback."""
+named error, not a traceback. And credentials in a shard set's URL are never saved (case 4)."""
 
 from __future__ import annotations
 
@@ -13,8 +13,10 @@ from typer.testing import CliRunner
 
 from cli.model import app
 from tests.model.test_dataset import world_sample, write_shard_set
+from tests.shards.test_shard_set import Server
 from tofg_data.output_folders import MARKER
 from tofg_model import evaluate as evaluate_module
+from tofg_model.checkpoint import load_checkpoint
 from tofg_model.train import read_metrics
 
 TINY = {"hidden": 8, "embed_layers": 2, "embed_hidden": 8, "graph_layers": 1, "decoder_layers": 2,
@@ -46,7 +48,7 @@ def one_line(result) -> str:
     return text
 
 
-def train_args(shards: Path, out: Path, *more: str) -> list[str]:
+def train_args(shards: Path | str, out: Path, *more: str) -> list[str]:
     return ["train", "--shards", str(shards), "--out", str(out), "--epochs", "1", "--workers", "0", "--model-config",
             json.dumps(TINY), "--device", "cpu", *more]
 
@@ -118,3 +120,26 @@ def test_a_foreign_metrics_line_is_named_by_file_and_line(run, tmp_path, line, w
     shards = json.loads((run / "eval-test.json").read_text())["shards"]
     text = one_line(runner.invoke(app, train_args(Path(shards), folder, "--epochs", "2", "--resume")))
     assert text == f"error: {metrics}: line 2: {why}"
+
+
+def test_credentials_in_a_shards_url_are_never_saved_or_shown(shards, tmp_path):
+    server = Server(shards.parent)
+    port = server.httpd.server_address[1]
+    url, shown = f"http://someone:PASS@127.0.0.1:{port}/shards", f"http://***@127.0.0.1:{port}/shards"
+    try:
+        out = tmp_path / "run"
+        result = runner.invoke(app, train_args(url, out, "--cache-dir", str(tmp_path / "cache")))
+        assert result.exit_code == 0, result.output
+        evaluated = runner.invoke(app, ["evaluate", "--shards", url, "--checkpoint", str(out / "best.pt"), "--device",
+                                        "cpu", "--cache-dir", str(tmp_path / "cache"), "--out", str(tmp_path / "e.json")])
+        assert evaluated.exit_code == 0, evaluated.output
+    finally:
+        server.close()
+    assert any(r.startswith("GET /shards/") for r in server.requests)  # it was read through the URL
+    assert "PASS" not in result.output + evaluated.output
+    for path in [*out.iterdir(), tmp_path / "e.json", *(tmp_path / "cache").rglob("*")]:
+        if path.is_file():
+            assert b"PASS" not in path.read_bytes(), path
+    assert json.loads((out / "eval-test.json").read_text())["shards"] == shown
+    assert json.loads((tmp_path / "e.json").read_text())["shards"] == shown
+    assert load_checkpoint(out / "best.pt")["data"]["location"] == shown

@@ -8,7 +8,10 @@ where there is one, the sample index.
 
 from __future__ import annotations
 
+import errno
 import math
+import os
+import stat
 import struct
 import threading
 import zlib
@@ -17,6 +20,24 @@ from dataclasses import dataclass
 
 import numpy as np
 import zstandard
+
+def open_regular(path: str | os.PathLike) -> int:
+    """A read-only descriptor of ``path``, refused (``OSError`` naming it) unless it is a regular file
+    (a link is followed): opened without blocking, so a FIFO cannot hang the open, and checked
+    before anything is read, so a device such as ``/dev/zero`` is never read."""
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
+    try:
+        mode = os.fstat(fd).st_mode
+        if not stat.S_ISREG(mode):
+            kind = "a FIFO" if stat.S_ISFIFO(mode) else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode) else \
+                "a folder" if stat.S_ISDIR(mode) else "a socket or other special file"
+            raise OSError(errno.EINVAL, f"not a regular file ({kind}); only regular files are read", str(path))
+        os.set_blocking(fd, True)  # no effect on a regular file's reads; restored for whoever reads it
+    except BaseException:
+        os.close(fd)
+        raise
+    return fd
+
 
 MAGIC = b"TOFGSHRD"
 FORMAT_VERSION = 1

@@ -11,7 +11,7 @@ from types import TracebackType
 import numpy as np
 
 from tofg_data.shards.format import (HEADER_SIZE, INDEX_ENTRY_SIZE, ShardFormatError, check_index, decode_frame,
-                                     parse_header)
+                                     open_regular, parse_header)
 
 # what a caller may run on each decoded sample (e.g. check and materialise it); a ValueError it
 # raises is re-raised as a ShardFormatError naming the shard and the sample
@@ -35,7 +35,7 @@ class ShardReader:
         self.path = Path(path)
         self._check_frames = check_frames
         self._where = str(self.path)
-        self._fd = os.open(self.path, os.O_RDONLY)
+        self._fd = open_regular(self.path)
         try:
             self._size = os.fstat(self._fd).st_size
             head = self._pread(0, min(HEADER_SIZE, self._size))

@@ -15,7 +15,7 @@ from types import TracebackType
 import numpy as np
 
 from tofg_data.atomic_files import atomic_output, write_text_atomic
-from tofg_data.shards.format import ShardFormatError
+from tofg_data.shards.format import ShardFormatError, open_regular
 from tofg_data.shards.manifest import Location, Manifest, ShardEntry, read_manifest, remote_error
 from tofg_data.shards.reader import ShardReader, Transform
 
@@ -39,7 +39,7 @@ def default_cache_dir(location: Location) -> Path:
 
 def sha256_file(path: Path) -> str:
     """sha256 (hex) of a file's content."""
-    with open(path, "rb") as f:
+    with open(open_regular(path), "rb") as f:  # never a FIFO (which would block) or a device
         return hashlib.file_digest(f, "sha256").hexdigest()
 
 
@@ -67,7 +67,7 @@ def download(location: Location, entry: ShardEntry, dest: Path, max_bytes: int) 
                              "a download may take (--cache-max-gb)")
     digest, n = hashlib.sha256(), 0
     try:
-        with location.open_remote(entry.file) as src, open(dest, "wb") as out:
+        with location.open_remote(entry.file, entry.bytes) as src, open(dest, "wb") as out:
             while chunk := src.read(min(_CHUNK, entry.bytes + 1 - n)):
                 n += len(chunk)
                 if n > entry.bytes:
@@ -142,7 +142,7 @@ class ShardSet:
         local one none (nothing is written; each process hashes each shard it uses once). The
         cache may hold at most ``cache_max_bytes``: a download that would pass it is refused."""
         loc = Location.parse(location)
-        manifest = read_manifest(loc.text if loc.url is not None else loc.root)
+        manifest = read_manifest(loc)
         if cache_dir is None and loc.root is None:
             cache_dir = default_cache_dir(loc)
         return cls(loc, manifest, cache_dir, cache_max_bytes)

@@ -85,7 +85,7 @@ def verify_shards(location: str | Path, *, sample_check: Callable[[Mapping[str, 
     A damaged shard is still decoded, so its bad samples are named."""
     loc = Location.parse(location)
     try:
-        manifest = read_manifest(loc.text if loc.url is not None else loc.root)
+        manifest = read_manifest(loc)
     except (ShardFormatError, OSError) as exc:
         reason = exc.reason if isinstance(exc, ShardFormatError) else f"cannot be read ({exc})"
         return VerifyReport(loc.text, 0, 0, (Problem(MANIFEST_NAME, None, reason),))
