@@ -14,6 +14,7 @@ from rich.console import Console
 from rich.markup import escape
 from typer.core import TyperGroup
 
+from tofg_data.executors.local import exit_on_sigterm
 from tofg_data.shards.shard_set import DEFAULT_CACHE_MAX_BYTES
 
 # what the library raises for bad input or a failed file operation; anything else is a bug and
@@ -61,10 +62,11 @@ def cache_max_bytes(console: Console, gb: float) -> int:
 
 def error_boundary(console: Console) -> type[TyperGroup]:
     """A Typer group class whose commands' ``NAMED_ERRORS`` are printed to ``console`` as one
-    line, with exit code 1."""
+    line, with exit code 1, and which stop their workers and children on SIGTERM (exit code 143)."""
 
     class ErrorBoundary(TyperGroup):
         def invoke(self, ctx: typer.Context) -> Any:
+            exit_on_sigterm()
             try:
                 return super().invoke(ctx)
             except NAMED_ERRORS as exc:

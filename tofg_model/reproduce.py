@@ -35,6 +35,8 @@ from tofg_data.atomic_files import write_text_atomic
 from tofg_data.output_folders import claim_folder, remove_owned_folder
 from tofg_data.shards.shard_set import ShardSet
 
+# how long a stage told to stop (SIGTERM) may take to stop its workers before it is killed
+STAGE_GRACE_S = 30.0
 # the checkpoints driven in closed loop, in Table IV's order
 SIMULATED_MODELS = ("tofg-gat", "lanegcn", "lanegcn-a2a-first", "hivt", "mmtransformer")
 # the paper's Table IV: M_L2 max and mean (with yaw), mean distance to goal (m), relative progress
@@ -128,9 +130,28 @@ def reproduce(out: Path, budget: str = "cpu", results: Path | None = None, worke
             remove_owned_folder(out / "nuplan")
         echo(f"== {stage}: {' '.join(argv)}")
         start = time.perf_counter()
-        subprocess.run([str(bin_dir / argv[0]), *argv[1:]], check=True)
+        _run_stage([str(bin_dir / argv[0]), *argv[1:]])
         write_text_atomic(marker, json.dumps({"command": argv, "seconds": time.perf_counter() - start}) + "\n")
     return write_results(out, budget, results)
+
+
+def _run_stage(argv: list[str]) -> None:
+    """Run one stage's command; ``CalledProcessError`` if it fails. Stopped on the way (SIGTERM made
+    a ``SystemExit`` here, or Ctrl-C), the stage gets SIGTERM, so that it stops its own workers, and
+    is waited for (killed after ``STAGE_GRACE_S``): nothing goes on writing into --out."""
+    process = subprocess.Popen(argv)
+    try:
+        returncode = process.wait()
+    except BaseException:
+        process.terminate()
+        try:
+            process.wait(STAGE_GRACE_S)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+        raise
+    if returncode:
+        raise subprocess.CalledProcessError(returncode, argv)
 
 
 def write_results(out: Path, budget: str, results: Path) -> Path:

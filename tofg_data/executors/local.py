@@ -1,14 +1,26 @@
-"""A local process pool (or this process, for one worker)."""
+"""A local process pool (or this process, for one worker), whose workers a main process told to stop
+(SIGTERM: ``exit_on_sigterm``) stops with it instead of leaving them computing."""
 
 from __future__ import annotations
 
 import multiprocessing
+import signal
+import threading
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from contextlib import contextmanager
+from types import FrameType
 from typing import TypeVar
 
 J = TypeVar("J")
 R = TypeVar("R")
+# how long a worker told to stop (SIGTERM) may take before it is killed
+GRACE_S = 5.0
+
+# the pools running in this process, whose workers terminate_workers stops
+_RUNNING: set[ProcessPoolExecutor] = set()
+# a SIGTERM that came while this process was starting children (``starting_processes``), taken at its end
+_DEFERRED: dict[str, int] = {"depth": 0, "signal": 0}
 
 
 class LocalExecutor:
@@ -27,11 +39,64 @@ class LocalExecutor:
         context = multiprocessing.get_context("forkserver")
         context.set_forkserver_preload([fn.__module__])  # each child starts with the work's imports
         pool = ProcessPoolExecutor(max_workers=self.workers, max_tasks_per_child=1, mp_context=context)
+        _RUNNING.add(pool)
         try:
-            pending = {pool.submit(fn, job) for job in jobs}
+            with starting_processes():  # the first submits start the workers (later ones: the pool's thread)
+                pending = {pool.submit(fn, job) for job in jobs}
             while pending:
                 done, pending = wait(pending, return_when=FIRST_COMPLETED)
                 for future in done:
                     yield future.result()
+        except (SystemExit, KeyboardInterrupt):  # told to stop: the work in progress goes too
+            terminate_workers()
+            raise
         finally:  # a caller that stops early (fail fast) cancels what has not started
+            _RUNNING.discard(pool)
             pool.shutdown(wait=True, cancel_futures=True)
+
+
+def terminate_workers() -> None:
+    """Stop the workers of every pool running in this process: SIGTERM, and SIGKILL for those still
+    there after ``GRACE_S``; each is waited for, so none is left behind."""
+    # ProcessPoolExecutor has no public way to stop workers that are running a task (before 3.14)
+    processes = [p for pool in list(_RUNNING) for p in list(pool._processes.values())]
+    for process in processes:
+        process.terminate()
+    for process in processes:
+        process.join(GRACE_S)
+        if process.is_alive():
+            process.kill()
+            process.join()
+
+
+@contextmanager
+def starting_processes() -> Iterator[None]:
+    """Hold back a SIGTERM (of ``exit_on_sigterm``) while this block starts child processes, and
+    take it at the block's end: a child whose start is cut off halfway (the fork server and a
+    manager hand each other addresses) dies with a traceback instead of stopping quietly."""
+    _DEFERRED["depth"] += 1
+    try:
+        yield
+    finally:
+        _DEFERRED["depth"] -= 1
+    if not _DEFERRED["depth"] and _DEFERRED["signal"]:
+        _stop(_DEFERRED["signal"], None)
+
+
+def _stop(signum: int, frame: FrameType | None) -> None:
+    if _DEFERRED["depth"]:
+        _DEFERRED["signal"] = signum
+        return
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    terminate_workers()
+    raise SystemExit(128 + signum)
+
+
+def exit_on_sigterm() -> None:
+    """Make SIGTERM (what a batch scheduler sends the main process) stop this process's pool
+    workers and exit with 143 (128 + 15) through ``SystemExit``, so that every ``finally`` runs:
+    temporary files go, a progress manager shuts down, a child command is stopped in turn. A
+    second SIGTERM during that cleanup is ignored. Only the main thread can take signals; elsewhere
+    this does nothing."""
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _stop)

@@ -9,6 +9,8 @@ import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
+from tofg_data.executors.local import starting_processes
+
 ProgressCallback = Callable[[str, int, int, str], None]  # (unit, steps done, steps in all, stage)
 
 
@@ -19,19 +21,23 @@ def progress_queue(local: bool, workers: int, on_progress: ProgressCallback | No
     if on_progress is None or not local:
         yield None
         return
-    manager = multiprocessing.get_context("forkserver").Manager() if workers > 1 else None
-    q = manager.Queue() if manager else queue.SimpleQueue()
-
-    def drain() -> None:
-        while (item := q.get()) is not None:
-            on_progress(*item)
-
-    thread = threading.Thread(target=drain, daemon=True)
-    thread.start()
+    manager = None
     try:
-        yield q
-    finally:
-        q.put(None)
-        thread.join()
+        with starting_processes():  # the manager (and the fork server, if it is the first child) start whole
+            manager = multiprocessing.get_context("forkserver").Manager() if workers > 1 else None
+        q = manager.Queue() if manager else queue.SimpleQueue()
+
+        def drain() -> None:
+            while (item := q.get()) is not None:
+                on_progress(*item)
+
+        thread = threading.Thread(target=drain, daemon=True)
+        thread.start()
+        try:
+            yield q
+        finally:
+            q.put(None)
+            thread.join()
+    finally:  # also when a SIGTERM held back during the start is taken: the manager never outlives this
         if manager:
             manager.shutdown()
