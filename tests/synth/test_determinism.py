@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 from pathlib import Path
 
+from tofg_data.output_folders import MARKER
 from tofg_data.synth.generate import SynthConfig, generate
 
 
@@ -18,7 +19,7 @@ def test_identical_files_for_the_same_seed_any_worker_count(tmp_path):
     generate(tmp_path / "a", config, workers=1)
     generate(tmp_path / "b", config, workers=2)
     a, b = _digests(tmp_path / "a"), _digests(tmp_path / "b")
-    assert len(a) == 4 + 1 + 2 * 3 + 1  # 4 maps + index, 2 logs with 2 sidecars each, synth.json
+    assert len(a) == 4 + 1 + 2 * 3 + 1 + 1  # 4 maps + index, 2 logs with 2 sidecars each, synth.json, the marker
     assert a == b
 
 
@@ -27,7 +28,7 @@ def test_another_seed_gives_another_world(tmp_path):
     generate(tmp_path / "b", SynthConfig(logs=1, duration_s=30, seed=2))
     a, b = _digests(tmp_path / "a"), _digests(tmp_path / "b")
     index = "maps/nuplan-maps-v1.0.json"  # names the four map versions: the same for any seed
-    assert a.pop(index) == b.pop(index)
+    assert a.pop(index) == b.pop(index) and a.pop(MARKER) == b.pop(MARKER)
     assert not set(a.values()) & set(b.values())
 
 
