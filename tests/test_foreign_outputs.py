@@ -10,6 +10,7 @@ from typer.testing import CliRunner
 
 from cli.data import app as data_app
 from cli.model import app as model_app
+from tofg_data.build.card import write_card
 from tofg_data.output_folders import MARKER, ForeignFolderError, claim_folder, remove_owned_folder
 from tofg_model.reproduce import reproduce
 
@@ -99,3 +100,18 @@ def test_data_commands_refuse_a_foreign_output_folder(exact_world, exact_scenes,
     assert text == refusal(out)
     assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*")) == ["nuplan", "nuplan/dataset",
                                                                             "nuplan/dataset/p.db"]
+
+
+def test_card_replaces_a_readme_only_in_a_shard_set_built_here(tmp_path):
+    received = tmp_path / "received"
+    received.mkdir()
+    (received / "README.md").write_text("theirs\n")
+    with pytest.raises(OSError) as info:
+        write_card(received, "card\n")
+    assert (info.value.filename, info.value.strerror) == (
+        str(received), f"not a shard set built here (no {MARKER} marker), so its README.md is not written; give --out")
+    assert (received / "README.md").read_text() == "theirs\n"
+    assert write_card(received, "card\n", tmp_path / "card.md").read_text() == "card\n"
+    (received / MARKER).write_text("{}\n")  # as build leaves it
+    assert write_card(received, "card\n") == received / "README.md"
+    assert (received / "README.md").read_text() == "card\n"

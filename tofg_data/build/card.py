@@ -7,6 +7,7 @@ synthetic: ingest keeps each synthetic world's ``synth.json`` with its logs). Wi
 
 from __future__ import annotations
 
+import errno
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,6 +18,7 @@ import numpy as np
 from tofg_data.atomic_files import write_text_atomic
 from tofg_data.build.inspection import InspectReport, SplitStats, inspect_shards
 from tofg_data.ingest.layout import partition, read_marker, require_scenes
+from tofg_data.output_folders import MARKER, owned
 from tofg_data.shards.manifest import FORMAT_NAME, MANIFEST_NAME, Manifest
 from tofg_data.shards.shard_set import DEFAULT_CACHE_MAX_BYTES
 from tofg_data.version import code_version
@@ -222,7 +224,11 @@ def _limitations(synthetic: bool, manifest: Manifest) -> list[str]:
 
 
 def write_card(location: Path, text: str, out: Path | None = None) -> Path:
-    """Write ``text`` to ``out`` (default: the shard set folder's ``README.md``)."""
+    """Write ``text`` to ``out`` (default: the shard set folder's ``README.md``, only in a folder
+    that ``build`` made: a received set's own README.md is not ours to replace)."""
+    if out is None and not owned(Path(location)):
+        raise OSError(errno.EEXIST, f"not a shard set built here (no {MARKER} marker), so its {CARD_NAME} is not "
+                                    "written; give --out", str(location))
     path = out if out is not None else Path(location) / CARD_NAME
     write_text_atomic(path, text)
     return path
