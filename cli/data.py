@@ -523,7 +523,7 @@ def inspect_cmd(
 def card(
     shards: str = typer.Argument(..., help="Shard set: a folder or an fsspec URL."),
     out: Path = typer.Option(None, "--out", help="Where to write the card (default: SHARDS/README.md, which makes "
-                             "the folder a dataset repository; required for a URL)."),
+                             "the folder a dataset repository; required for a URL or a set not built here)."),
     scenes: Path = typer.Option(None, "--scenes", help="The scenes folder the shards were built from: adds hours "
                                 "of driving, locations and, for a synthetic world, its generator, version and seed."),
     name: str = typer.Option(None, "--name", help="The card's title (default: from the folder's name)."),
