@@ -19,8 +19,9 @@ GRACE_S = 5.0
 
 # the pools running in this process, whose workers terminate_workers stops
 _RUNNING: set[ProcessPoolExecutor] = set()
-# a SIGTERM that came while this process was starting children (``starting_processes``), taken at its end
-_DEFERRED: dict[str, int] = {"depth": 0, "signal": 0}
+# a SIGTERM that came while this process was starting children (``starting_processes``), taken at its end;
+# "stopping" once one was taken
+_DEFERRED: dict[str, int] = {"depth": 0, "signal": 0, "stopping": 0}
 
 
 class LocalExecutor:
@@ -40,6 +41,7 @@ class LocalExecutor:
         context.set_forkserver_preload([fn.__module__])  # each child starts with the work's imports
         pool = ProcessPoolExecutor(max_workers=self.workers, max_tasks_per_child=1, mp_context=context)
         _RUNNING.add(pool)
+        told_to_stop = False
         try:
             with starting_processes():  # the first submits start the workers (later ones: the pool's thread)
                 pending = {pool.submit(fn, job) for job in jobs}
@@ -47,19 +49,30 @@ class LocalExecutor:
                 done, pending = wait(pending, return_when=FIRST_COMPLETED)
                 for future in done:
                     yield future.result()
-        except (SystemExit, KeyboardInterrupt):  # told to stop: the work in progress goes too
-            terminate_workers()
+        except (SystemExit, KeyboardInterrupt):
+            told_to_stop = True
             raise
         finally:  # a caller that stops early (fail fast) cancels what has not started
             _RUNNING.discard(pool)
+            if told_to_stop or _DEFERRED["stopping"]:  # also when the stop reached the caller, not this frame
+                # nothing more starts, and the work in progress goes too (a worker that finished its task
+                # meanwhile may have been replaced by the pool's thread after the signal's terminate)
+                pool.shutdown(wait=False, cancel_futures=True)
+                _terminate(pool)
             pool.shutdown(wait=True, cancel_futures=True)
 
 
 def terminate_workers() -> None:
-    """Stop the workers of every pool running in this process: SIGTERM, and SIGKILL for those still
-    there after ``GRACE_S``; each is waited for, so none is left behind."""
+    """Stop the workers of every pool running in this process (``_terminate``)."""
+    for pool in list(_RUNNING):
+        _terminate(pool)
+
+
+def _terminate(pool: ProcessPoolExecutor) -> None:
+    """SIGTERM to every worker of ``pool``, and SIGKILL to those still there after ``GRACE_S``;
+    each is waited for, so none is left behind."""
     # ProcessPoolExecutor has no public way to stop workers that are running a task (before 3.14)
-    processes = [p for pool in list(_RUNNING) for p in list(pool._processes.values())]
+    processes = list((pool._processes or {}).values())
     for process in processes:
         process.terminate()
     for process in processes:
@@ -88,6 +101,7 @@ def _stop(signum: int, frame: FrameType | None) -> None:
         _DEFERRED["signal"] = signum
         return
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    _DEFERRED["stopping"] = 1
     terminate_workers()
     raise SystemExit(128 + signum)
 
