@@ -394,7 +394,7 @@ class Location:
         url = f"{self.url}/{relative}"
         http = urllib.parse.urlsplit(url).scheme in ("http", "https")
         try:
-            import aiohttp  # a dependency, as fsspec's HTTP backend
+            import aiohttp  # fsspec's HTTP backend; imported here, as only a remote set needs it
 
             options = {"client_kwargs": {"timeout": aiohttp.ClientTimeout(
                 total=None, sock_connect=read_timeout, sock_read=read_timeout)}} if http else {}
