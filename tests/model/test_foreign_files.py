@@ -131,7 +131,8 @@ def test_credentials_in_a_shards_url_are_never_saved_or_shown(shards, tmp_path):
         result = runner.invoke(app, train_args(url, out, "--cache-dir", str(tmp_path / "cache")))
         assert result.exit_code == 0, result.output
         evaluated = runner.invoke(app, ["evaluate", "--shards", url, "--checkpoint", str(out / "best.pt"), "--device",
-                                        "cpu", "--cache-dir", str(tmp_path / "cache"), "--out", str(tmp_path / "e.json")])
+                                        "cpu", "--cache-dir", str(tmp_path / "cache"), "--out",
+                                        str(tmp_path / "e.json")])
         assert evaluated.exit_code == 0, evaluated.output
     finally:
         server.close()

@@ -210,7 +210,8 @@ def test_http_read_cache_hit_on_second_open(served, tmp_path):
                                                            .samples("train", shuffle_seed=3))
     assert int(ss.get("val", 2)["id"]) == 2
     assert server.gets(".tofg") == 7
-    assert (cache / DOWNLOADS_DIR / "train" / "shard-00003.tofg").read_bytes() == (root / "train" / "shard-00003.tofg").read_bytes()
+    assert (cache / DOWNLOADS_DIR / "train" / "shard-00003.tofg").read_bytes() == \
+        (root / "train" / "shard-00003.tofg").read_bytes()
     shard_set_module._VERIFIED.clear()  # as a new process would
     again = ShardSet.open(server.url + "/", cache_dir=cache)
     assert ids(again.samples("train")) == list(range(20))

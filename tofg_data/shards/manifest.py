@@ -421,7 +421,8 @@ def remote_error(url: str, error: BaseException) -> OSError:
         return kind(f"{url}: HTTP {status.status} ({reason})")
     innermost = chain[-1]
     said = redact_text(str(innermost))
-    return OSError(f"{url}: {type(innermost).__name__}: {said}" if said != url else f"{url}: {type(innermost).__name__}")
+    kind = type(innermost).__name__
+    return OSError(f"{url}: {kind}: {said}" if said != url else f"{url}: {kind}")
 
 
 def read_bounded(stream: IO[bytes], limit: int, *, where: str, chunk_bytes: int = _READ_CHUNK) -> bytes:
