@@ -179,8 +179,8 @@ def test_urls_lose_their_credentials_wherever_they_are_kept_or_shown():
                       "&x-amz-security-token=T&part=2") == ("https://b.s3.amazonaws.com/k?X-Amz-Algorithm=AWS4&"
                                                             "X-Amz-Credential=***&X-Amz-Signature=***&"
                                                             "x-amz-security-token=***&part=2")
-    assert redact_url("https://h/p?sig=S&token=T&api_key=K&sv=2020&flag") == \
-        "https://h/p?sig=***&token=***&api_key=***&sv=***&flag"
+    assert redact_url("https://h/p?sig=S&token=T&api_key=K&sv=2020&flag&SessionToken=X") == \
+        "https://h/p?sig=***&token=***&api_key=***&sv=2020&flag&SessionToken=***"
     assert redact_url("s3://bucket/set") == "s3://bucket/set"
     location = Location.parse("http://user:PASS@host/set/")
     assert (location.text, location.url) == ("http://***@host/set", "http://user:PASS@host/set")

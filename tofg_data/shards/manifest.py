@@ -36,18 +36,18 @@ _KEYS = ("code_version", "config", "config_hash", "failures", "format", "format_
 _SHARD_KEYS = ("bytes", "file", "samples", "sha256", "split")
 _FAILURE_KEYS = ("anchor_token", "log", "reason", "split")
 
-# every network read has both: a timeout per read (and per connection), and a deadline on the whole
-# request, that a download may extend by its size at NETWORK_MIN_RATE (a trickle of bytes keeps each
-# read alive; only the deadline ends it). The environment variables set them in seconds.
+# every request has a deadline, which a download extends by its size at NETWORK_MIN_RATE (a trickle of
+# bytes keeps each read alive; only the deadline ends it), and over HTTP(S) every read and connection a
+# timeout (a server that stops sending ends a read there). The environment variables set them in seconds.
 NETWORK_READ_TIMEOUT_S = 30.0
 NETWORK_DEADLINE_S = 60.0
 NETWORK_MIN_RATE = 1 << 20  # bytes per second
 READ_TIMEOUT_ENV, DEADLINE_ENV = "TOFG_NETWORK_READ_TIMEOUT_S", "TOFG_NETWORK_DEADLINE_S"
-# query-string parameters that carry credentials (presigned S3, GCS and Azure URLs, API tokens); matched
-# without case, and any name ending in one of the suffixes
+# query-string parameters that carry credentials (presigned S3 and GCS URLs, Azure SAS signatures, API
+# keys and tokens); matched without case, and any name ending in one of the suffixes
 _SECRET_PARAMS = {"x-amz-signature", "x-amz-credential", "x-amz-security-token", "x-goog-signature",
                   "x-goog-credential", "signature", "sig", "token", "access_token", "api_key", "apikey", "key",
-                  "password", "secret", "auth", "se", "sp", "sv"}
+                  "password", "secret", "auth"}
 _SECRET_SUFFIXES = ("token", "signature", "secret", "password", "credential", "_key", "-key")
 _URL = re.compile(r"[A-Za-z][A-Za-z0-9+.-]*://[^\s'\"<>]+")
 
