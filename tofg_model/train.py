@@ -197,14 +197,14 @@ def train(shards: str | Path, out: Path, config: TrainConfig | None = None, *, r
 
 def _train(shards: str | Path, out: Path, config: TrainConfig | None, resume: bool, dist: Dist,
            cache_dir: Path | None, cache_max_bytes: int, console: Console | None, stops: StopRequests) -> TrainResult:
-    if not resume:
-        if (out / LAST).exists():
-            raise FileExistsError(f"{out} already holds a run ({LAST}): pass --resume to continue it, or choose "
-                                  "another --out")
-        # best.pt, metrics.jsonl, loss.png and eval-*.json are replaced as the run goes: only in a folder of ours
-        claim_folder(out, "tofg-model train")
     with ShardSet.open(shards, cache_dir=cache_dir, cache_max_bytes=cache_max_bytes) as shard_set:
         checkpoint = _resume_point(out, config, dist, shard_set) if resume else None
+        if checkpoint is None:
+            if (out / LAST).exists():
+                raise FileExistsError(f"{out} already holds a run ({LAST}): pass --resume to continue it, or choose "
+                                      "another --out")
+            # best.pt, metrics.jsonl, loss.png and eval-*.json are replaced as the run goes: only in a folder of ours
+            claim_folder(out, "tofg-model train")
         config = TrainConfig.from_dict(checkpoint["train_config"]) if config is None else config
         for split in (config.train_split, config.val_split):
             require_samples(shard_set, split)
