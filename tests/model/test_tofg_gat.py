@@ -118,8 +118,8 @@ def test_a_batch_equals_its_samples_run_alone(samples):
     assert torch.equal(model(as_dtype(collate([samples[0], other])))[0], together[0])
 
 
-@pytest.mark.parametrize("edge_types", [False, True])
-def test_optimised_graph_layer_equals_the_direct_formula(samples, edge_types):
+@pytest.mark.parametrize("edge_types, aggregation", [(False, "sum"), (True, "sum"), (False, "mean")])
+def test_optimised_graph_layer_equals_the_direct_formula(samples, edge_types, aggregation):
     """Whole model, one state dict, four ways: outputs and every parameter's gradient agree."""
     batch = as_dtype(collate(samples[:2]))
     results = {}
@@ -128,7 +128,7 @@ def test_optimised_graph_layer_equals_the_direct_formula(samples, edge_types):
                 "torch, recomputed": {"edge_kernel": "torch", "edge_chunk": 5000},
                 "fused": {"edge_kernel": "fused"}}
     for key, overrides in variants.items():
-        model = tiny_model(edge_types=edge_types, **overrides)
+        model = tiny_model(edge_types=edge_types, aggregation=aggregation, **overrides)
         pred = model(batch)
         imitation_loss(pred, batch.target).backward()
         results[key] = pred, {n: p.grad for n, p in model.named_parameters()}
@@ -155,6 +155,41 @@ def test_graph_layer_by_hand():
         ln = 1 / math.sqrt(1 + 1e-5)
         expected = torch.tensor([[1.0, 4.0], [2.0 + 0.5, -1.0 + 3 * ln + 0.5]], dtype=torch.float64)
         torch.testing.assert_close(out, expected, rtol=0, atol=1e-12)
+
+
+def test_mean_aggregation_by_hand():
+    """Node 2 receives two edges (from 0 and 1), node 0 none: the mean halves node 2's summed
+    messages, W2's bias included (once, not twice); a node without in-edges keeps h."""
+    for impl, kernel in (("direct", "torch"), ("optimised", "torch"), ("optimised", "fused")):
+        layers = {}
+        for aggregation in ("sum", "mean"):
+            layer = TofgGraphLayer(2, len(EdgeType), impl=impl, edge_kernel=kernel, aggregation=aggregation).double()
+            with torch.no_grad():
+                layer.w1.weight.copy_(torch.tensor([[1.0, 0, 0, 0], [0, 0, 0, 1.0]]))
+                layer.w1.bias.zero_()
+                layer.w2.weight.copy_(torch.eye(2))
+                layer.w2.bias.fill_(0.5)
+            layers[aggregation] = layer
+        h = torch.tensor([[1.0, 4.0], [2.0, -1.0], [0.0, 3.0]], dtype=torch.float64)
+        edges = torch.tensor([[0, 1], [2, 2]])
+        summed = layers["sum"](h, edges, torch.tensor([0, 0])) - h
+        mean = layers["mean"](h, edges, torch.tensor([0, 0])) - h
+        torch.testing.assert_close(mean, summed / torch.tensor([[1.0], [1.0], [2.0]], dtype=torch.float64),
+                                   rtol=0, atol=1e-12)
+        assert torch.equal(mean[:2], torch.zeros(2, 2, dtype=torch.float64))
+        # z at node 2 from node 0: (0, 4) -> LN (-a, a) -> ReLU (0, a); from node 1: (0, -1) -> (b, 0),
+        # a and b just under 1 by LayerNorm's eps over the variances 4 and 1/4
+        a, b = 1 / math.sqrt(1 + 1e-5 / 4), 1 / math.sqrt(1 + 4e-5)
+        torch.testing.assert_close(mean[2], torch.tensor([b / 2 + 0.5, a / 2 + 0.5], dtype=torch.float64),
+                                   rtol=0, atol=1e-12)
+
+
+def test_zero_message_init_starts_every_graph_layer_as_the_identity(samples):
+    batch = collate(samples[:2])
+    torch.manual_seed(0)
+    model = TofgGat(TofgGatConfig(**TINY, message_init="zero"))
+    embedded = model.embed(batch.x * model.feature_scale)
+    assert torch.equal(model.encode(batch), embedded)
 
 
 def test_recomputing_edge_function_passes_gradcheck():

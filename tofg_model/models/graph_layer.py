@@ -31,6 +31,9 @@ from tofg_model.models.edge_kernel import EdgeGroups, group_edges
 
 GRAPH_IMPLS = ("optimised", "direct")
 EDGE_KERNELS = ("auto", "fused", "torch")
+# "sum": eq. 1 as written; "mean": the sum divided by the in-degree, so a layer's update does not
+# grow with how many edges a node receives (README.md, Conditioning)
+AGGREGATIONS = ("sum", "mean")
 # the torch form's edges per chunk when the config leaves it open: on CPU chunks of 8 MB stay in
 # cache and reuse heap memory (README.md); on a GPU each chunk costs kernel launches, so fewer, larger
 EDGE_CHUNK = {"cpu": 16384, "cuda": 1 << 20}
@@ -167,10 +170,13 @@ class TofgGraphLayer(nn.Module):
     added in-degree times, in both forms alike."""
 
     def __init__(self, hidden: int, num_edge_types: int, edge_types: bool = False, impl: str = "optimised",
-                 recompute_edges: bool = True, edge_chunk: int | None = None, edge_kernel: str = "auto") -> None:
+                 recompute_edges: bool = True, edge_chunk: int | None = None, edge_kernel: str = "auto",
+                 aggregation: str = "sum", zero_messages: bool = False) -> None:
         super().__init__()
         if impl not in GRAPH_IMPLS:
             raise ValueError(f"graph layer impl must be one of {GRAPH_IMPLS}, got {impl!r}")
+        if aggregation not in AGGREGATIONS:
+            raise ValueError(f"graph layer aggregation must be one of {AGGREGATIONS}, got {aggregation!r}")
         if edge_kernel not in EDGE_KERNELS:
             raise ValueError(f"graph layer edge_kernel must be one of {EDGE_KERNELS}, got {edge_kernel!r}")
         if edge_chunk is not None and edge_chunk < 1:
@@ -180,6 +186,10 @@ class TofgGraphLayer(nn.Module):
         self.w1 = nn.Linear(2 * hidden, hidden)
         self.norm = nn.LayerNorm(hidden)
         self.w2 = nn.Linear(hidden, hidden)
+        self.aggregation = aggregation
+        if zero_messages:  # the layer starts as the identity: the residual stream keeps its scale
+            nn.init.zeros_(self.w2.weight)
+            nn.init.zeros_(self.w2.bias)
         self.type_bias = nn.Embedding(num_edge_types, hidden) if edge_types else None
 
     def forward(self, h: Tensor, edge_index: Tensor, edge_type: Tensor, groups: EdgeGroups | None = None) -> Tensor:
@@ -199,7 +209,8 @@ class TofgGraphLayer(nn.Module):
         if self.type_bias is not None:
             z = z + self.type_bias(edge_type)
         messages = self.w2(torch.relu(self.norm(z)))
-        return h + torch.zeros_like(h).scatter_add(0, dst[:, None].expand_as(messages), messages)
+        update = torch.zeros_like(h).scatter_add(0, dst[:, None].expand_as(messages), messages)
+        return h + self._aggregate(update, torch.bincount(dst, minlength=h.shape[0]))
 
     def forward_optimised(self, h: Tensor, edge_index: Tensor, edge_type: Tensor) -> Tensor:
         """Same result with O(D) work per edge: per-node halves of W1, W2 after aggregation."""
@@ -234,5 +245,13 @@ class TofgGraphLayer(nn.Module):
         return self._residual(h, summed, groups.in_degree())
 
     def _residual(self, h: Tensor, summed: Tensor, in_degree: Tensor) -> Tensor:
-        """``h + (sum_j phi) W2``, W2's bias once per incoming edge (it sits inside the sum)."""
-        return h + F.linear(summed, self.w2.weight) + in_degree.to(h.dtype)[:, None] * self.w2.bias
+        """``h + (sum_j phi) W2``, W2's bias once per incoming edge (it sits inside the sum); the
+        mean aggregation divides that sum by the in-degree."""
+        return h + self._aggregate(F.linear(summed, self.w2.weight) + in_degree.to(h.dtype)[:, None] * self.w2.bias,
+                                   in_degree)
+
+    def _aggregate(self, summed_messages: Tensor, in_degree: Tensor) -> Tensor:
+        """The messages' sum (eq. 1), or their mean over the in-edges (a node without any gets 0)."""
+        if self.aggregation == "sum":
+            return summed_messages
+        return summed_messages / in_degree.clamp(min=1).to(summed_messages.dtype)[:, None]

@@ -18,9 +18,13 @@ from tofg_data.tofg.sample import FEATURE, NODE_FEATURES, EdgeType
 from tofg_model.data.batch import TofgBatch
 from tofg_model.models import parameters_by_part
 from tofg_model.models.model_config import ModelConfig
-from tofg_model.models.graph_layer import (EDGE_KERNELS, GRAPH_IMPLS, TofgGraphLayer, group_edges, segment_softmax,
-                                           use_fused_kernel)
+from tofg_model.models.graph_layer import (AGGREGATIONS, EDGE_KERNELS, GRAPH_IMPLS, TofgGraphLayer, group_edges,
+                                           segment_softmax, use_fused_kernel)
 from tofg_model.models.prior import check_output, tofg_prior, trajectory, zero_
+
+
+MESSAGE_INITS = ("default", "zero")
+DECODER_INPUTS = ("attention", "attention+ego")
 
 
 @dataclass(frozen=True)
@@ -56,10 +60,23 @@ class TofgGatConfig(ModelConfig):
     # "cv-residual": the decoder predicts a correction to constant velocity (read from the ego's
     # TOFG nodes) and starts at it; "absolute": the paper's form, the trajectory itself (prior.py)
     output: str = "cv-residual"
+    # conditioning (README.md, Conditioning; eq. 1 and 2 leave it open). aggregation: "sum" is eq. 1
+    # as written, "mean" divides each node's summed messages by its in-degree. message_init "zero"
+    # starts every graph layer as the identity (W2 and its bias zero). attention_norm: LayerNorm on
+    # the nodes and the query before the cross-attention, and on the decoder's input.
+    # decoder_input: "attention" is the paper's (y_att alone), "attention+ego" adds h_ego, the
+    # residual path of a Transformer attention layer. ego_history: h_ego also reads the ego's
+    # nodes of every history frame (its own past, which the current frame's nodes do not hold).
+    aggregation: str = "sum"
+    message_init: str = "default"
+    attention_norm: bool = False
+    decoder_input: str = "attention"
+    ego_history: bool = False
+    history_frames: int = 5  # TOFG frames per sample (the spec's 1.5 s history), read by ego_history
 
     def __post_init__(self) -> None:
         counts = ("hidden", "embed_layers", "embed_hidden", "graph_layers", "heads", "decoder_layers",
-                  "decoder_hidden", "future_steps") + (("edge_chunk",) if self.edge_chunk is not None else ())
+                  "decoder_hidden", "future_steps", "history_frames") + (("edge_chunk",) if self.edge_chunk is not None else ())
         for name in counts:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
@@ -75,11 +92,28 @@ class TofgGatConfig(ModelConfig):
         if not self.position_scale_m > 0 or not self.speed_scale_mps > 0:
             raise ValueError("TofgGatConfig: position_scale_m and speed_scale_mps must be > 0")
         check_output("TofgGatConfig", self.output)
+        for name, allowed in (("aggregation", AGGREGATIONS), ("message_init", MESSAGE_INITS),
+                              ("decoder_input", DECODER_INPUTS)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"TofgGatConfig.{name} must be one of {allowed}, got {getattr(self, name)!r}")
+        for name in ("attention_norm", "ego_history"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"TofgGatConfig.{name} must be true or false, got {getattr(self, name)!r}")
 
 
 # 256-wide inner layers in the embedding and decoder MLPs, 128 everywhere else: 541,732 parameters,
 # the paper's "542K" (README.md in this folder has the arithmetic)
 PAPER_542K = TofgGatConfig(embed_hidden=256, decoder_hidden=256)
+
+
+def node_frames(batch: TofgBatch, frames: int) -> Tensor:
+    """The frame (0 oldest .. frames - 1 current) of every node (N,): a sample's nodes are its
+    frames' copies of one segment set, frame after frame (``tofg_data.tofg.sample``)."""
+    counts = torch.bincount(batch.batch, minlength=batch.num_samples)
+    start = torch.cumsum(counts, 0) - counts
+    local = torch.arange(len(batch.batch), device=batch.batch.device) - start.index_select(0, batch.batch)
+    return torch.div(local, torch.div(counts, frames, rounding_mode="floor").clamp(min=1).index_select(0, batch.batch),
+                     rounding_mode="floor").clamp(max=frames - 1)
 
 
 def mlp(sizes: list[int]) -> nn.Sequential:
@@ -136,11 +170,16 @@ class TofgGat(nn.Module):
         self.embed = mlp([len(NODE_FEATURES)] + [config.embed_hidden] * (config.embed_layers - 1) + [d])
         self.graph = nn.ModuleList(
             TofgGraphLayer(d, len(EdgeType), config.edge_types, config.graph_impl, config.recompute_edges,
-                           config.edge_chunk, config.edge_kernel)
+                           config.edge_chunk, config.edge_kernel, config.aggregation, config.message_init == "zero")
             for _ in range(config.graph_layers))
         # the query of a sample whose ego occupies no node at the current frame (e.g. off the map)
         self.no_ego_query = nn.Parameter(torch.zeros(d))
+        # the ego's nodes of each history frame, pooled per frame, concatenated, projected into h_ego
+        self.ego_history = nn.Linear(config.history_frames * d, d) if config.ego_history else None
+        self.node_norm = nn.LayerNorm(d) if config.attention_norm else None
+        self.query_norm = nn.LayerNorm(d) if config.attention_norm else None
         self.attention = EgoCrossAttention(d, config.heads)
+        self.decoder_norm = nn.LayerNorm(d) if config.attention_norm else None
         self.decoder = mlp([d] + [config.decoder_hidden] * (config.decoder_layers - 1) + [config.future_steps * 3])
         if config.output == "cv-residual":
             zero_(self.decoder[-1])
@@ -163,11 +202,32 @@ class TofgGat(nn.Module):
         summed = h.new_zeros((samples, h.shape[1])).index_add(0, batch.ego_batch, h.index_select(0, batch.ego_nodes))
         return torch.where(counts > 0, summed / counts.clamp(min=1), self.no_ego_query.expand(samples, -1))
 
+    def ego_embedding(self, h: Tensor, batch: TofgBatch) -> Tensor:
+        """h_ego (B, hidden): ``ego_query``, plus with ``ego_history`` the projection of the ego's
+        nodes in each of the ``history_frames`` frames (mean per frame, 0 where it has none)."""
+        h_ego = self.ego_query(h, batch)
+        if self.ego_history is None:
+            return h_ego
+        frames, samples = self.config.history_frames, batch.num_samples
+        rows = torch.nonzero(batch.x[:, FEATURE["occupant_is_ego"]] > 0.5).squeeze(1)
+        slot = batch.batch.index_select(0, rows) * frames + node_frames(batch, frames).index_select(0, rows)
+        summed = h.new_zeros((samples * frames, h.shape[1])).index_add(0, slot, h.index_select(0, rows))
+        counts = torch.bincount(slot, minlength=samples * frames).clamp(min=1).to(h.dtype)[:, None]
+        return h_ego + self.ego_history((summed / counts).view(samples, -1))
+
     def attend(self, batch: TofgBatch) -> tuple[Tensor, Tensor]:
         """The prediction (B, steps, 3) and the ego's attention weights over the nodes (N, heads)."""
         h = self.encode(batch)
-        y, weights = self.attention(self.ego_query(h, batch), h, batch.batch)
+        h_ego = self.ego_embedding(h, batch)
+        if self.node_norm is not None:
+            y, weights = self.attention(self.query_norm(h_ego), self.node_norm(h), batch.batch)
+        else:
+            y, weights = self.attention(h_ego, h, batch.batch)
         c = self.config
+        if c.decoder_input == "attention+ego":
+            y = y + h_ego
+        if self.decoder_norm is not None:
+            y = self.decoder_norm(y)
         out = self.decoder(y).view(batch.num_samples, c.future_steps, 3)
         prior = tofg_prior(batch, c.future_steps) if c.output == "cv-residual" else None
         return trajectory(out[..., :2] * c.position_scale_m, out[..., 2], prior), weights
