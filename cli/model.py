@@ -24,7 +24,8 @@ app = typer.Typer(
     cls=error_boundary(console),
 )
 BUDGET_HELP = ("Training budget: paper (Adam lr 1e-5, batch 3, 60 epochs), cpu (what a 2-core machine finishes; "
-               "tofg_model/budget.py) or smoke (tests); explicit flags override its fields.")
+               "tofg_model/budget.py), converge (cpu's settings until the validation loss stops improving) or "
+               "smoke (tests); explicit flags override its fields.")
 
 
 def _error(message: object) -> None:
@@ -60,6 +61,9 @@ def train(
     warmup_steps: int | None = typer.Option(None, "--warmup-steps", help="Linear warm-up steps (default 0)."),
     grad_clip_norm: float | None = typer.Option(None, "--grad-clip-norm",
                                                 help="Clip the gradient norm to this (default 0: no clipping)."),
+    patience: int | None = typer.Option(None, "--patience", min=0,
+                                        help="Stop when the validation loss has not improved for this many epochs "
+                                             "(--epochs is then the cap; default 0: every epoch)."),
     seed: int | None = typer.Option(None, "--seed", help="Initial weights and data order (default 0)."),
     heading_weight: float | None = typer.Option(None, "--heading-weight",
                                                    help="Weight of the heading term of the loss (default 1)."),
@@ -88,7 +92,7 @@ def train(
 
     given: dict[str, Any] = {k: v for k, v in {
         "model": model, "epochs": epochs, "lr": lr, "batch_size": batch_size, "schedule": schedule,
-        "warmup_steps": warmup_steps, "grad_clip_norm": grad_clip_norm, "seed": seed,
+        "warmup_steps": warmup_steps, "grad_clip_norm": grad_clip_norm, "patience": patience, "seed": seed,
         "heading_weight": heading_weight, "workers": workers, "buffer_size": buffer_size}.items() if v is not None}
     try:
         if budget is not None:
@@ -166,6 +170,8 @@ def compare(
     schedule: str | None = typer.Option(None, "--schedule", help="Learning rate: constant or cosine."),
     warmup_steps: int | None = typer.Option(None, "--warmup-steps", help="Linear warm-up steps."),
     grad_clip_norm: float | None = typer.Option(None, "--grad-clip-norm", help="Gradient norm clip (0: none)."),
+    patience: int | None = typer.Option(None, "--patience", min=0,
+                                        help="Early stopping: epochs without a better validation loss (0: none)."),
     seeds: str = typer.Option("0", "--seeds", help="Comma list: every model is trained once per seed; the tables "
                                                     "give the mean and the spread."),
     split: str = typer.Option("test", "--split", help="Split evaluated (val if the shards have no test split)."),
@@ -189,7 +195,8 @@ def compare(
 
     try:
         overrides = {k: v for k, v in {"epochs": epochs, "lr": lr, "batch_size": batch_size, "schedule": schedule,
-                                       "warmup_steps": warmup_steps, "grad_clip_norm": grad_clip_norm}.items()
+                                       "warmup_steps": warmup_steps, "grad_clip_norm": grad_clip_norm,
+                                       "patience": patience}.items()
                      if v is not None}
         config = CompareConfig(models=parse_models(models), seeds=tuple(int(s) for s in seeds.split(",")),
                                **{**named_budget(budget).settings(), **overrides}, workers=workers, split=split,
@@ -203,12 +210,13 @@ def compare(
         _error(exc)
         raise typer.Exit(2) from None
     console.print(report.markdown.read_text(encoding="utf-8"))
-    written = [p for p in (report.markdown, report.json, report.picture, report.curves) if p is not None]
+    written = [p for p in (report.markdown, report.json, report.picture, report.curves, report.compute)
+               if p is not None]
     console.print("written: " + ", ".join(map(str, written)))
     if report.picture is None:
         from tofg_model.pictures import MISSING
 
-        console.print(f"compare.png, curves.png: {MISSING}", markup=False)
+        console.print(f"compare.png, curves.png, compute.png: {MISSING}", markup=False)
 
 
 @app.command()
@@ -367,6 +375,45 @@ def simulate(
         from tofg_model.pictures import MISSING
 
         console.print(f"simulate.png: {MISSING}", markup=False)
+
+
+@app.command()
+def diagnose(
+    shards: str = typer.Option(..., "--shards", help="Shard set: a folder or a URL."),
+    checkpoint: Path | None = typer.Option(None, "--checkpoint", help="A trained checkpoint, e.g. runs/NAME/best.pt."),
+    model: str | None = typer.Option(None, "--model", help="Or a model name, diagnosed at its initialisation."),
+    model_config: str | None = typer.Option(None, "--model-config", help="JSON object of model settings (with --model)."),
+    seed: int = typer.Option(0, "--seed", min=0, help="Initial weights of --model."),
+    split: str = typer.Option("val", "--split", help="Split the model is diagnosed on."),
+    samples: int = typer.Option(200, "--samples", min=1, help="Samples of --split diagnosed."),
+    fit_split: str = typer.Option("train", "--fit-split", help="Split the linear probes are fitted on."),
+    fit_samples: int = typer.Option(400, "--fit-samples", min=0, help="Samples the probes are fitted on (0: no probes)."),
+    batch_size: int = typer.Option(16, "--batch-size", min=1, help="Samples per forward pass."),
+    json_out: Path | None = typer.Option(None, "--json", help="Also write the diagnosis as JSON here."),
+    cache_dir: Path | None = typer.Option(None, "--cache-dir", help=CACHE_DIR_HELP),
+    cache_max_gb: float = typer.Option(CACHE_MAX_GB, "--cache-max-gb", help=CACHE_MAX_HELP),
+) -> None:
+    """Look inside a model that does not learn: norms, attention, dead units, gradients, probes.
+
+    Prints the mean output norm of every part (each graph layer's growth over its input), the
+    entropy of TOFG-GAT's ego attention per head over ln(N), the share of never-firing units of
+    every ReLU, the gradient norm per part on one training batch, and linear probes: how much of
+    the target's deviation from constant velocity each stage's ego features explain on held-out
+    samples, beside the ego's agent_history. tofg_model/models/README.md, Conditioning."""
+    import json
+
+    from tofg_data.atomic_files import write_text_atomic
+    from tofg_model.diagnostics.run import diagnose_shards, tables
+
+    config = json_object("--model-config", model_config) if model_config else None
+    result = diagnose_shards(shards, checkpoint=checkpoint, model=model, model_config=config, seed=seed, split=split,
+                             fit_split=fit_split, samples=samples, fit_samples=fit_samples, batch_size=batch_size,
+                             cache_dir=cache_dir, cache_max_bytes=cache_max_bytes(console, cache_max_gb))
+    for table in tables(result):
+        console.print(table)
+    if json_out is not None:
+        write_text_atomic(json_out, json.dumps(result.to_dict(), indent=2, allow_nan=False) + "\n")
+        console.print(f"written: {json_out}")
 
 
 @app.command()

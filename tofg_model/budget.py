@@ -9,6 +9,9 @@ training settings below; any explicit flag overrides its field.
   results/cpu/RESULTS.md has the measured time). A higher rate with warm-up, cosine decay and
   gradient clipping; why: ``tofg_model/models/README.md``, Learning. TOFG-GAT's ~0.22 s per
   training sample on this CPU is what limits the epochs.
+- ``converge``: the ``cpu`` settings run until the validation loss has not improved for 3 epochs
+  (at most 30): where the models have converged, not where a time budget stopped them. Hours per
+  seed for TOFG-GAT on a 2-core machine.
 - ``smoke``: one short epoch, for tests and for checking that a pipeline runs.
 """
 
@@ -27,6 +30,7 @@ class Budget:
     schedule: str
     warmup_steps: int
     grad_clip_norm: float
+    patience: int = 0  # epochs without a better validation loss before a run stops (0: never early)
 
     def settings(self) -> dict[str, object]:
         """The budget as ``TrainConfig`` keyword arguments."""
@@ -36,6 +40,10 @@ class Budget:
 BUDGETS: dict[str, Budget] = {
     "paper": Budget(epochs=60, lr=1e-5, batch_size=3, schedule="constant", warmup_steps=0, grad_clip_norm=0.0),
     "cpu": Budget(epochs=3, lr=1e-3, batch_size=16, schedule="cosine", warmup_steps=50, grad_clip_norm=5.0),
+    # the cpu budget's settings trained until the validation loss has not improved for 3 epochs, at
+    # most 30 (cosine over the cap: a run that stops early has not annealed fully)
+    "converge": Budget(epochs=30, lr=1e-3, batch_size=16, schedule="cosine", warmup_steps=50, grad_clip_norm=5.0,
+                       patience=3),
     "smoke": Budget(epochs=1, lr=1e-3, batch_size=4, schedule="constant", warmup_steps=0, grad_clip_norm=5.0),
 }
 

@@ -47,7 +47,10 @@ from tofg_model.train import TrainConfig, read_metrics, train
 PAPER_MODELS = ("tofg-gat", "lanegcn", "hivt", "mmtransformer")
 LANEGCN_ORDERS = ("lanegcn", "lanegcn-a2a-first")
 ERRORS = ("ade", "ahe", "fde", "fhe")
-FLOOR = "constant-velocity"  # the reference every model's margin is measured against
+FLOOR = "constant-velocity"  # the reference drawn as the floor of the curves
+# a model beats the best reference predictor on a seed only by at least this share of its error:
+# a margin that rounds to nothing is a tie, not a win
+WIN_MARGIN = 0.01
 _PAPER = BUDGETS["paper"]
 
 
@@ -64,6 +67,7 @@ class CompareConfig:
     schedule: str = _PAPER.schedule
     warmup_steps: int = _PAPER.warmup_steps
     grad_clip_norm: float = _PAPER.grad_clip_norm
+    patience: int = _PAPER.patience
     workers: int = 0
     split: str = "test"  # evaluated split (val when the shards have no test split)
     timing_batches: int = 8  # batches of the evaluated split timed for inference, per model
@@ -85,7 +89,8 @@ class CompareConfig:
         """The training run of ``model`` with ``seed``."""
         return TrainConfig(model=model, model_config=self.model_configs.get(model, {}), epochs=self.epochs,
                            lr=self.lr, batch_size=self.batch_size, seed=seed, schedule=self.schedule,
-                           warmup_steps=self.warmup_steps, grad_clip_norm=self.grad_clip_norm, workers=self.workers)
+                           warmup_steps=self.warmup_steps, grad_clip_norm=self.grad_clip_norm,
+                           patience=self.patience, workers=self.workers)
 
 
 @dataclass(frozen=True)
@@ -109,6 +114,7 @@ class ModelRow:
     inference_ms_per_sample: float
     best_epochs: dict[str, int]  # str(seed) -> best-validation epoch
     curves: dict[str, list[float]]  # str(seed) -> validation ADE per epoch; a reference: [its val ADE]
+    elapsed: dict[str, list[float]]  # str(seed) -> training seconds at the end of each epoch; a reference: {}
 
 
 @dataclass(frozen=True)
@@ -120,6 +126,7 @@ class CompareReport:
     json: Path
     picture: Path | None  # None without matplotlib (tofg_model/pictures.py)
     curves: Path | None
+    compute: Path | None
 
 
 def parse_models(text: str) -> tuple[str, ...]:
@@ -149,30 +156,33 @@ def compare(shards: str | Path, out: Path, config: CompareConfig = CompareConfig
                   for i in range(0, len(first), config.batch_size)]
     rows, timed = [], {}
     for name in config.models:
-        per_seed, best_epochs, curves, seconds = {}, {}, {}, []
+        per_seed, best_epochs, curves, elapsed, seconds = {}, {}, {}, {}, []
         for seed in config.seeds:
             run = out / "runs" / name / f"seed-{seed}"
             if console is not None:
                 console.print(f"[bold]{name}[/bold] seed {seed} -> {run}")
             result = train(shards, run, config.train_config(name, seed), resume=(run / "last.pt").exists(),
                            device=device, console=console, **cache)
-            evaluated = evaluate_checkpoint(run / "best.pt", shards, split, device=device, workers=config.workers,
-                                            **cache)
+            # train() has evaluated best.pt on the test split already
+            evaluated = result.test if result.test is not None and result.test.split == split else \
+                evaluate_checkpoint(run / "best.pt", shards, split, device=device, workers=config.workers, **cache)
             per_seed[str(seed)] = _errors(evaluated)
             best_epochs[str(seed)] = result.best_epoch
             epochs = read_metrics(run / "metrics.jsonl")
             curves[str(seed)] = [e["val_ade"] for e in epochs]
+            elapsed[str(seed)] = [float(t) for t in np.cumsum([e["seconds"] for e in epochs])]
             seconds.append(sum(e["seconds"] for e in epochs) / max(len(epochs), 1))
         model = model_from_checkpoint(load_checkpoint(out / "runs" / name / f"seed-{config.seeds[0]}" / "best.pt"))
         timed[name] = model.eval()
         rows.append(_row(name, False, count_parameters(model), per_seed, evaluated.samples, float(np.mean(seconds)),
-                         best_epochs, curves))
+                         best_epochs, curves, elapsed))
     for name in config.references:
         reference = build_model(name).eval()
         on_split, on_val = (evaluate_reference(name, shards, s, device=device, batch_size=config.batch_size,
                                                workers=config.workers, **cache) for s in (split, "val"))
         timed[name] = reference
-        rows.append(_row(name, True, 0, {"-": _errors(on_split)}, on_split.samples, math.nan, {}, {"-": [on_val.ade]}))
+        rows.append(_row(name, True, 0, {"-": _errors(on_split)}, on_split.samples, math.nan, {}, {"-": [on_val.ade]},
+                         {}))
     inference = inference_ms_per_sample(timed, timing, config.timing_rounds)
     report_rows = tuple(ModelRow(**{**r, "inference_ms_per_sample": inference[r["model"]]}) for r in rows)
     return _write_report(out, report_rows, split, dict(sorted(kinds.items())), config)
@@ -183,13 +193,14 @@ def _errors(result: EvalResult) -> dict[str, float]:
 
 
 def _row(name: str, reference: bool, parameters: int, per_seed: dict[str, dict[str, float]], samples: int,
-         train_s: float, best_epochs: dict[str, int], curves: dict[str, list[float]]) -> dict[str, Any]:
+         train_s: float, best_epochs: dict[str, int], curves: dict[str, list[float]],
+         elapsed: dict[str, list[float]]) -> dict[str, Any]:
     keys = ERRORS + BEST_MODE_METRICS
     values = {k: np.array([s[k] for s in per_seed.values()]) for k in keys}  # NaN stays NaN (no minADE)
     means = {k: float(v.mean()) for k, v in values.items()}
     spread = {k: float(v.std()) for k, v in values.items()}  # population standard deviation; 0 for one seed
     return dict(model=name, reference=reference, parameters=parameters, **means, spread=spread, per_seed=per_seed,
-                samples=samples, train_s_per_epoch=train_s, best_epochs=best_epochs, curves=curves)
+                samples=samples, train_s_per_epoch=train_s, best_epochs=best_epochs, curves=curves, elapsed=elapsed)
 
 
 def inference_ms_per_sample(models: dict[str, torch.nn.Module], batches: list[TofgBatch], rounds: int
@@ -219,24 +230,30 @@ def _write_report(out: Path, rows: tuple[ModelRow, ...], split: str, kinds: dict
     clip = f"at norm {config.grad_clip_norm:g}" if config.grad_clip_norm else "off"
     lines = [f"# Comparison on the {split} split ({rows[0].samples} samples; kinds: "
              f"{', '.join(f'{k} {v}' for k, v in kinds.items())})", "",
-             f"Budget: {config.epochs} epochs, lr {config.lr:g} ({config.schedule}, {config.warmup_steps} warm-up "
+             f"Budget: {config.epochs} epochs{_patience(config)}, lr {config.lr:g} ({config.schedule}, {config.warmup_steps} warm-up "
              f"steps), batch {config.batch_size}, gradient clipping {clip}, seeds {seeds}; "
              "the best-validation checkpoint of each run. Errors are the mean over the seeds +- their standard "
              "deviation; reference predictors have no parameters and no seeds. Inference timed side by side on "
              "the same batches.", "", "## Table III: trajectory prediction", ""]
     lines += _table(rows)
-    floor = by_name.get(FLOOR)
-    if floor is not None:
-        lines += ["", f"## Margin over {FLOOR}", "",
-                  f"{FLOOR}'s error minus the model's, per seed (positive: the model is better).", "",
+    references = [r for r in rows if r.reference]
+    if references:
+        best_ade, best_fde = (min(references, key=lambda r: getattr(r, k)) for k in ("ade", "fde"))
+        lines += ["", "## Margin over the best reference predictor", "",
+                  f"The best reference predictor's error minus the model's, per seed (positive: the model is "
+                  f"better); the best on this split is {best_ade.model} by ADE ({best_ade.ade:.4f} m) and "
+                  f"{best_fde.model} by FDE ({best_fde.fde:.4f} m). A seed counts as a win only by a margin of at "
+                  f"least {WIN_MARGIN:.0%} of that error; less is a tie.", "",
                   "| model | ADE margin (m) per seed | FDE margin (m) per seed | beats it on every seed |",
                   "|---|---|---|---|"]
         for r in models:
-            ade = [floor.ade - s["ade"] for s in r.per_seed.values()]
-            fde = [floor.fde - s["fde"] for s in r.per_seed.values()]
-            every = all(a > 0 for a in ade) and all(f > 0 for f in fde)
+            ade = [best_ade.ade - s["ade"] for s in r.per_seed.values()]
+            fde = [best_fde.fde - s["fde"] for s in r.per_seed.values()]
+            every = (all(a >= WIN_MARGIN * best_ade.ade for a in ade)
+                     and all(f >= WIN_MARGIN * best_fde.fde for f in fde))
             lines.append(f"| {r.model} | {', '.join(f'{a:+.3f}' for a in ade)} | "
                          f"{', '.join(f'{f:+.3f}' for f in fde)} | {'yes' if every else '**no**'} |")
+    floor = by_name.get(FLOOR)
     tofg = by_name.get("tofg-gat")
     if tofg is not None and len(models) > 1:
         lines += ["", "TOFG-GAT relative to each model (ratio of times; below 1 is faster):", "",
@@ -248,7 +265,14 @@ def _write_report(out: Path, rows: tuple[ModelRow, ...], split: str, kinds: dict
     if table_i:
         lines += ["", "## Table I: LaneGCN attention orders on lane changes", ""]
         lines += _table(tuple(by_name[m] for m in LANEGCN_ORDERS) + ((floor,) if floor else ()))
-    lines += ["", "Validation ADE per epoch: `curves.png`; errors as bars: `compare.png`."]
+    lines += ["", "## Training", "", "Per seed: epochs run, the best-validation epoch, training wall seconds "
+              "(validation left out).", "", "| model | " + " | ".join(f"seed {s}" for s in config.seeds) + " |",
+              "|---" * (len(config.seeds) + 1) + "|"]
+    lines += [f"| {r.model} | " + " | ".join(
+        f"{len(r.curves[str(s)])} / {r.best_epochs[str(s)]} / {r.elapsed[str(s)][-1]:.0f} s" if r.elapsed.get(str(s))
+        else "-" for s in config.seeds) + " |" for r in models]
+    lines += ["", "Validation ADE per epoch: `curves.png`; against training wall time: `compute.png`; errors as "
+              "bars: `compare.png`."]
     markdown = out / "compare.md"
     write_text_atomic(markdown, "\n".join(lines) + "\n")
     config_record = {**asdict(config), "seeds": list(config.seeds)}
@@ -257,7 +281,11 @@ def _write_report(out: Path, rows: tuple[ModelRow, ...], split: str, kinds: dict
     json_path = out / "compare.json"
     write_text_atomic(json_path, json.dumps(record, indent=2, sort_keys=True) + "\n")
     return CompareReport(rows, split, kinds, markdown, json_path, _plot(rows, out / "compare.png"),
-                         _plot_curves(rows, out / "curves.png"))
+                         _plot_curves(rows, out / "curves.png"), _plot_compute(rows, out / "compute.png"))
+
+
+def _patience(config: CompareConfig) -> str:
+    return f" at most, stopping after {config.patience} without a better validation loss" if config.patience else ""
 
 
 def _cell(row: ModelRow, key: str, best: float) -> str:
@@ -345,6 +373,35 @@ def _plot_curves(rows: tuple[ModelRow, ...], path: Path) -> Path | None:
            ylim=(0, top))
     ax.xaxis.set_major_locator(_integer_ticks())
     ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    _save(fig, path)
+    plt.close(fig)
+    return path
+
+
+def _plot_compute(rows: tuple[ModelRow, ...], path: Path) -> Path | None:
+    """Validation ADE against training wall seconds, every run of every model on one picture: which
+    model is best for a given time on this machine."""
+    plt = pyplot()
+    if plt is None:
+        return None
+    fig, ax = plt.subplots(figsize=(7.5, 4.5))
+    colours = plt.get_cmap("tab10")
+    learned = [v for r in rows if not r.reference for c in r.curves.values() for v in c]
+    top = 1.25 * max(learned + [r.curves["-"][0] for r in rows if r.model == FLOOR])
+    for i, r in enumerate(rows):
+        if r.reference:
+            if r.curves["-"][0] <= top:
+                ax.axhline(r.curves["-"][0], color="0.4", linestyle=("--", ":", "-.")[i % 3], linewidth=1,
+                           label=f"{r.model} (val)")
+            continue
+        for j, seed in enumerate(r.curves):
+            ax.plot(r.elapsed[seed], r.curves[seed], marker=".", color=colours(i % 10), alpha=0.8,
+                    label=r.model if j == 0 else None)
+    ax.set(xlabel="training wall time (s, this machine)", ylabel="validation ADE (m)", xscale="log",
+           title="validation ADE against training time (one line per seed)", ylim=(0, top))
+    ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
     fig.tight_layout()
     _save(fig, path)

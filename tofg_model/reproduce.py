@@ -132,16 +132,17 @@ def reproduce(out: Path, budget: str = "cpu", results: Path | None = None, worke
 
 
 def write_results(out: Path, budget: str, results: Path) -> Path:
-    """RESULTS.md from the finished stages of ``out``: the tables, the margins over constant
-    velocity, the learning curves, the data and the exact commands with their wall times."""
+    """RESULTS.md from the finished stages of ``out``: the tables, the margins over the best
+    reference predictor, the learning curves, the data and the exact commands with their wall times."""
     r = REPRODUCTIONS[budget]
     report = out / "report"
     names = stage_names(budget)
     stages = {s: json.loads((out / "_stages" / f"{s}.json").read_text(encoding="utf-8")) for s in names}
     compared = json.loads((report / "compare.json").read_text(encoding="utf-8"))
     results.mkdir(parents=True, exist_ok=True)
-    for picture in ("compare.png", "curves.png"):
-        shutil.copyfile(report / picture, results / picture)
+    for picture in ("compare.png", "curves.png", "compute.png"):
+        if (report / picture).exists():  # compute.png: not in a report made before it existed
+            shutil.copyfile(report / picture, results / picture)
     with ShardSet.open(out / "shards") as shard_set:
         per_split = {split: shard_set.__len__(split) for split in ("train", "val", "test") if split in shard_set.splits}
     total_s = sum(s["seconds"] for s in stages.values())
@@ -157,7 +158,10 @@ def write_results(out: Path, budget: str, results: Path) -> Path:
     # compare.md's headings one level down, under this file's title
     lines += [f"#{line}" if line.startswith("#") else line
               for line in (report / "compare.md").read_text(encoding="utf-8").splitlines()]
-    lines += ["", "![validation ADE per epoch](curves.png)", "", "![errors](compare.png)", ""]
+    lines += ["", "![validation ADE per epoch](curves.png)", ""]
+    if (results / "compute.png").exists():
+        lines += ["![validation ADE against training time](compute.png)", ""]
+    lines += ["![errors](compare.png)", ""]
     lines += _against_the_paper({row["model"]: row for row in compared["rows"]}, compared["table_i"])
     lines += _table_iv(out, r)
     picture = out / "simulate" / f"seed-{r.seeds[0]}" / "simulate.png"

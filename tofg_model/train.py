@@ -55,7 +55,8 @@ from tofg_model.pictures import MISSING, pyplot
 from tofg_model.schedule import SCHEDULES, learning_rate
 
 LAST, BEST, METRICS_FILE, PLOT = "last.pt", "best.pt", "metrics.jsonl", "loss.png"
-RESUMABLE = ("epochs",)  # what a resumed run may change: the rest fix its model, data order and steps
+# what a resumed run may change (when it stops): the rest fix its model, data order and steps
+RESUMABLE = ("epochs", "patience")
 
 
 # the Python types that each annotation of TrainConfig admits (ints are floats too)
@@ -71,6 +72,9 @@ class TrainConfig:
     model: str = "tofg-gat"
     model_config: dict[str, Any] = field(default_factory=dict)  # overrides of the model's defaults
     epochs: int = 60
+    # early stopping: the run ends when the validation loss has not improved for this many epochs
+    # (epochs is then the cap); 0 runs every epoch, the paper's protocol
+    patience: int = 0
     lr: float = 1e-5
     batch_size: int = 3
     seed: int = 0
@@ -93,8 +97,8 @@ class TrainConfig:
                 raise ValueError(f"training setting {f.name} is {value!r}, not {f.type}")
         if self.model not in MODELS:
             raise ValueError(f"unknown model {self.model!r}; choose one of {', '.join(sorted(MODELS))}")
-        if self.epochs < 1 or self.batch_size < 1 or self.buffer_size < 1 or self.workers < 0:
-            raise ValueError("epochs, batch_size and buffer_size must be >= 1 and workers >= 0")
+        if self.epochs < 1 or self.batch_size < 1 or self.buffer_size < 1 or self.workers < 0 or self.patience < 0:
+            raise ValueError("epochs, batch_size and buffer_size must be >= 1, workers and patience >= 0")
         if not self.lr > 0 or not self.heading_weight >= 0:
             raise ValueError("lr must be > 0 and heading_weight >= 0")
         if self.schedule not in SCHEDULES or self.warmup_steps < 0 or not self.grad_clip_norm >= 0:
@@ -205,6 +209,8 @@ def _train(shards: str | Path, out: Path, config: TrainConfig | None, resume: bo
         run = _Run(out, config, dist, shard_set, checkpoint)
         with _progress_bars(console) as bars:
             for epoch in range(run.progress["epoch"], config.epochs):
+                if config.patience and run.progress["epoch"] - run.best["epoch"] >= config.patience:
+                    break  # converged: no better validation loss for `patience` epochs
                 run.train_epoch(epoch, bars, stops)
                 if dist.any(stops.requested):  # a signal during validation: the epoch's last.pt is written
                     raise TrainingInterrupted(out / LAST, epoch + 1, 0)
@@ -348,8 +354,9 @@ def _resume_point(out: Path, config: TrainConfig | None, dist: Dist, shard_set: 
                          f"config hash {shard_set.manifest.config_hash}, the run {checkpoint['data']['config_hash']}")
     if config is not None:
         saved = checkpoint["train_config"]
-        changed = [f"{k}: run {saved[k]!r}, now {v!r}" for k, v in config.to_dict().items()
-                   if k not in RESUMABLE and saved.get(k) != v]
+        defaults = TrainConfig().to_dict()  # a run saved before a setting existed had its default
+        changed = [f"{k}: run {saved.get(k, defaults[k])!r}, now {v!r}" for k, v in config.to_dict().items()
+                   if k not in RESUMABLE and saved.get(k, defaults[k]) != v]
         if changed:
             raise ValueError("--resume continues a run with its own settings; only "
                              f"{', '.join(RESUMABLE)} may change: " + "; ".join(changed))

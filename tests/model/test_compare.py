@@ -49,7 +49,8 @@ def test_compare_writes_every_table_and_picture(shards, report) -> None:
     markdown = (out / "compare.md").read_text()
     assert "## Table III" in markdown and ("## Table I:" in markdown) == (kind == "lane-change")
     for metric in ("ADE (m)", "AHE (rad)", "FDE (m)", "FHE (rad)", "minADE over proposals (m)", "parameters",
-                   "training s / epoch", "inference ms / sample", "## Margin over constant-velocity", " +- "):
+                   "training s / epoch", "inference ms / sample", "## Margin over the best reference predictor",
+                   "## Training", " +- "):
         assert metric in markdown
     record = json.loads((out / "compare.json").read_text())
     models = ["tofg-gat", "lanegcn", "hivt", "mmtransformer", "lanegcn-a2a-first"]
@@ -68,8 +69,10 @@ def test_compare_writes_every_table_and_picture(shards, report) -> None:
     for name in references:
         assert rows[name]["reference"] and rows[name]["parameters"] == 0 and rows[name]["spread"]["ade"] == 0
     assert rows["stationary"]["ade"] > rows["constant-velocity"]["ade"]
-    for picture in ("compare.png", "curves.png"):
+    for picture in ("compare.png", "curves.png", "compute.png"):
         assert (out / picture).read_bytes()[:4] == b"\x89PNG"
+    for name in models:  # each seed's training seconds grow epoch by epoch, one value per epoch
+        assert all(len(t) == len(rows[name]["curves"][seed]) and t[0] > 0 for seed, t in rows[name]["elapsed"].items())
 
 
 def test_compare_names_an_unknown_model(shards, tmp_path) -> None:
@@ -92,7 +95,7 @@ def test_results_md_holds_the_tables_curves_and_commands(shards, report, tmp_pat
     assert "## Table IV: closed-loop planning\n\nNot in this folder" in text  # no simulate records were made here
     assert "Samples: train 6, val 3, test 3." in text and "Wall time of the whole reproduction" in text
     assert "### Table III: trajectory prediction" in text and ("### Table I:" in text) == (shards[0] == "lane-change")
-    assert "### Margin over constant-velocity" in text and "![validation ADE per epoch](curves.png)" in text
+    assert "### Margin over the best reference predictor" in text and "![validation ADE per epoch](curves.png)" in text
     assert "## Against the paper" in text and "| III | ADE |" in text and ("| I | ADE |" in text) == (shards[0] == "lane-change")
     assert "| compare | `tofg-model compare --shards" in text and "--budget smoke --seeds 0` | 60 |" in text
     for picture in ("compare.png", "curves.png"):
