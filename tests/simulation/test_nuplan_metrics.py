@@ -21,6 +21,7 @@ from tofg_model.simulation.nuplan_metrics.lanes import in_one_lane, route_rows
 from tofg_model.simulation.nuplan_metrics.progress import ego_progress_along_expert_route
 from tofg_model.simulation.nuplan_metrics.speed_limit import speed_limit_compliance
 from tofg_model.simulation.nuplan_metrics.time_to_collision import time_to_collision_within_bound
+from tofg_data.scenes.scene_map import SceneMap
 from tofg_model.simulation.nuplan_metrics.trace import EgoTrace
 
 NONE = agents([])
@@ -58,8 +59,27 @@ def test_progress_across_roadblocks_and_half_the_expert():
     assert progress.score == pytest.approx(0.5)
     beyond = ego_drive(lambda t: 5.0 + 8.0 * t, y=3.5)  # the neighbour lane is the same roadblocks
     assert ego_progress_along_expert_route(beyond, EXPERT, road()).ego_progress_m == pytest.approx(160.0)
-    backwards = ego_drive(lambda t: 100.0 - 0.1 * t)
+    backwards = ego_drive(lambda t: 100.0 - 0.15 * t)  # 3 m back: beyond the 2 m tolerance
     assert ego_progress_along_expert_route(backwards, EXPERT, road()).score == 0.0
+
+
+WAITING_EXPERT = ego_drive(lambda t: 5.0 + 1.86 * t / 20.0)  # creeps 1.86 m in 20 s (waits at a light)
+
+
+@pytest.mark.parametrize(("ego_m", "ratio"), [(0.0, 1.0), (-1.9, 1.0), (-2.1, 0.0), (1.0, 1.0)])
+def test_progress_threshold_is_the_devkits_two_metres(ego_m, ratio):
+    # ego_progress_along_expert_route.py:166 and its yaml: 2 m. Standing still (or rolling back
+    # under 2 m) beside an expert that creeps 1.86 m is full progress: max(ego, 2) / max(1.86, 2)
+    ego = ego_drive(lambda t: 5.0 + ego_m * t / 20.0)
+    progress = ego_progress_along_expert_route(ego, WAITING_EXPERT, road())
+    assert progress.expert_progress_m == pytest.approx(1.86)
+    assert progress.ego_progress_m == pytest.approx(ego_m)
+    assert progress.score == ratio
+    assert nuplan_metrics(ego, NONE, WAITING_EXPERT, road(), drivable_area()).ego_is_making_progress.score == ratio
+    # the older releases' 0.1 m would call standing still no progress at all
+    old = NuplanMetricsConfig(score_progress_threshold_m=0.1)
+    assert ego_progress_along_expert_route(ego_drive(lambda t: 5.0 + 0 * t), WAITING_EXPERT, road(),
+                                           old).score == pytest.approx(0.1 / 1.86)
 
 
 def test_rear_end_into_a_stopped_vehicle_is_at_fault():
@@ -71,6 +91,38 @@ def test_rear_end_into_a_stopped_vehicle_is_at_fault():
     assert collisions.energy_mps.tolist() == pytest.approx([5.0])  # half of the 10 m/s lost
     assert collisions.score == 0.0
     assert collisions.to_dict()["at_fault"] == {"vru": 0, "vehicle": 1, "object": 0}
+
+
+@pytest.mark.parametrize(("track_mps", "kind"), [(0.049, CollisionType.STOPPED_TRACK), (0.051, CollisionType.ACTIVE_FRONT)])
+def test_a_track_is_stopped_at_the_devkits_five_centimetres_a_second(track_mps, kind):
+    # idm/utils.py:191 is_track_stopped: speed <= 0.05 m/s
+    ego = ego_drive(lambda t: 5.0 + 10.0 * t)
+    collisions = _collisions(ego, moving_vehicle(7, 60.0, 0.0, track_mps, range(STEPS)))
+    assert collisions.kind.tolist() == [kind]
+    assert NuplanMetricsConfig().track_stopped_speed_mps == 0.05
+
+
+def test_collisions_read_the_states_speed_not_a_smoothing_of_the_poses():
+    # 10 m/s, then an abrupt stop at x = 50 (t = 4.5 s); an oncoming car reaches the standing
+    # ego's front two steps later. The state says 0 m/s: a stopped-ego collision, not at fault.
+    # Savitzky-Golay of the poses still reads more than 0.05 m/s there: an active front one.
+    t = np.arange(STEPS) * 0.1
+    x = 5.0 + np.minimum(10.0 * t, 45.0)
+    speed = np.where(10.0 * t < 45.0, 10.0, 0.0)
+    stopped_at = int(np.argmax(speed == 0))
+    front_m = 50.0 + 1.461 + 5.176 / 2
+    oncoming = [[] for _ in range(STEPS)]
+    for s in range(STEPS):  # its rear bumper touches the ego's front at stopped_at + 2
+        oncoming[s].append((5, "vehicle", front_m + 2.25 + 5.0 * 0.1 * (stopped_at + 2 - s), 0.0, np.pi, -5.0, 0.0,
+                            4.5, 2.0))
+    state = EgoTrace(time_s=t, x=x, y=np.zeros(STEPS), yaw=np.zeros(STEPS), speed_mps=speed)
+    collisions = _collisions(state, oncoming)
+    assert collisions.step.tolist() == [stopped_at + 2]
+    assert collisions.kind.tolist() == [CollisionType.STOPPED_EGO] and collisions.score == 1.0
+    assert collisions.energy_mps.tolist() == pytest.approx([2.5])  # half the car's 5 m/s
+    poses = EgoTrace(time_s=t, x=x, y=np.zeros(STEPS), yaw=np.zeros(STEPS))
+    assert ego_kinematics(poses).speed_mps[stopped_at + 2] > 0.05
+    assert _collisions(poses, oncoming).kind.tolist() == [CollisionType.ACTIVE_FRONT]
 
 
 def test_hit_from_behind_is_active_rear_and_not_at_fault():
@@ -104,13 +156,49 @@ def test_one_object_halves_two_zero():
     assert _collisions(ego, merge(cone, second)).score == 0.0
 
 
-@pytest.mark.parametrize(("out_m", "score"), [(0.2, 1.0), (0.5, 0.0)])
+def _drivable(ego, area):
+    return drivable_area_compliance(ego, road(), route_rows(road(), ego.center_xy(), ego.yaw), area)
+
+
+@pytest.mark.parametrize(("out_m", "score"), [(0.2, 1.0), (0.29, 1.0), (0.31, 0.0), (0.5, 0.0)])
 def test_drivable_area(out_m, score):
+    # the left corners out_m beyond lane 1's edge, the road's edge: 0.3 m is the threshold
     ego = ego_drive(lambda t: 5.0 + 8.0 * t, y=3.5 + 1.75 + out_m - 2.297 / 2)
-    result = drivable_area_compliance(ego, drivable_area())
+    result = _drivable(ego, drivable_area())
     assert result.score == score
     assert result.max_distance_m == pytest.approx(out_m)
     assert len(result.violating_steps) == (0 if score else STEPS)
+
+
+def test_a_corner_in_any_lane_is_in_though_the_drivable_area_misses_it():
+    # the drivable area holds only lane 0; the ego drives in lane 1 (its corners in lane 1 and
+    # 3.5 m from the drivable area): in, as the devkit's corner-in-a-lane rule says
+    only_lane_0 = road().polygon[0]
+    in_lane_1 = ego_drive(lambda t: 5.0 + 5.0 * t, y=3.5)
+    result = _drivable(in_lane_1, only_lane_0)
+    assert result.score == 1.0 and result.max_distance_m == pytest.approx(3.5 + 1.15 - 1.75, abs=0.01)
+    assert _drivable(in_lane_1, only_lane_0).violating_steps.tolist() == []
+
+
+@pytest.mark.parametrize(("out_m", "score"), [(0.25, 1.0), (0.35, 0.0)])
+def test_a_corner_near_the_centres_lane_is_forgiven(out_m, score):
+    # the drivable area holds only lane 0 and the ego's left corners lie out_m beyond lane 1's
+    # outer edge, 3.5 m + out_m from the drivable area: within 0.3 m of the centre's lane
+    # (lane 1) they are forgiven (drivable_area_compliance.py:80, strict <), beyond it they are far
+    only_lane_0 = road().polygon[0]
+    ego = ego_drive(lambda t: 5.0 + 5.0 * t, y=3.5 + 1.75 + out_m - 2.297 / 2)
+    result = _drivable(ego, only_lane_0)
+    assert result.score == score
+    assert len(result.violating_steps) == (0 if score else STEPS)
+
+
+@pytest.mark.parametrize(("back_m", "over_s", "score"), [(1.9, 1.0, 1.0), (3.0, 1.0, 0.5), (6.5, 1.0, 0.0),
+                                                          (3.0, 2.0, 1.0)])
+def test_driving_direction_thresholds_are_two_and_six_metres_over_a_second(back_m, over_s, score):
+    # driving_direction_compliance_statistics.yaml: < 2 m back within 1 s is fine, < 6 m half,
+    # else 0; 3 m spread over 2 s is 1.5 m in any second
+    ego = ego_drive(lambda t: 50.0 - back_m * np.clip((t - 5.0) / over_s, 0.0, 1.0))
+    assert driving_direction_compliance(ego, road(), route_rows(road(), ego.center_xy(), ego.yaw)).score == score
 
 
 def test_three_metres_backwards_within_a_second_scores_half():
@@ -121,6 +209,23 @@ def test_three_metres_backwards_within_a_second_scores_half():
     assert result.min_progress_m == pytest.approx(-3.0)
     assert result.score == 0.5
     assert driving_direction_compliance(ego, road(), rows, NuplanMetricsConfig(driving_direction_violation_m=2.5)).score == 0.0
+
+
+def test_a_speed_limit_of_zero_is_no_limit():
+    # speed_limit_compliance.py:135: a step is scored only if all(speed_limits), so 0 is skipped
+    lanes = road()
+    zero = SceneMap(**{**vars(lanes), "speed_limit_mps": np.zeros(4)})
+    ego = ego_drive(lambda t: 5.0 + 12.0 * t)
+    result = speed_limit_compliance(ego, zero, route_rows(zero, ego.center_xy(), ego.yaw))
+    assert result.score == 1.0 and result.max_overspeed_mps == 0.0
+
+
+def test_speed_limit_reads_the_states_speed():
+    ego = ego_drive(lambda t: 5.0 + 8.0 * t)  # the poses say 8 m/s, the state says 12
+    state = EgoTrace(time_s=ego.time_s, x=ego.x, y=ego.y, yaw=ego.yaw, speed_mps=np.full(STEPS, 12.0))
+    rows = route_rows(road(), ego.center_xy(), ego.yaw)
+    assert speed_limit_compliance(ego, road(), rows).score == 1.0
+    assert speed_limit_compliance(state, road(), rows).max_overspeed_mps == 2.0
 
 
 def test_speed_limit_twelve_on_ten():
@@ -169,6 +274,30 @@ def test_time_to_collision_with_a_stopped_car_ahead(gap_m, ttc_s, score):
     result = _ttc(ego, stopped)
     assert result.ttc_s[0] == pytest.approx(ttc_s)
     assert result.score == score
+
+
+def test_time_to_collision_horizon_is_three_seconds():
+    # time_to_collision_within_bound_statistics.yaml: projections at arange(0.1, 3.0, 0.1), so a
+    # collision 2.9 s ahead counts and one 3.0 s ahead does not
+    ego = ego_drive(lambda t: 5.0 + 10.0 * t, steps=3)
+    front_m = 5.0 + 1.461 + 5.176 / 2
+    for gap_m, expected in ((28.95, 2.9), (29.95, np.inf)):
+        stopped = [[(1, "vehicle", front_m + gap_m + 2.25, 0.0, 0.0, 0.0, 0.0, 4.5, 2.0)] for _ in range(3)]
+        assert _ttc(ego, stopped).ttc_s[0] == pytest.approx(expected)
+
+
+def test_time_to_collision_looks_ahead_thirty_degrees():
+    # a stopped car across the road, its centre 25 degrees off the ego's heading seen from the
+    # rear axle, 1.45 m ahead of the front bumper: counted in the devkit's 30-degree cone
+    # (idm/utils.py:33), not in a 20-degree one; the ego is in one lane, so lateral tracks are not
+    ego = ego_drive(lambda t: 5.0 + 10.0 * t, steps=3)
+    crossing = [[(1, "vehicle", 11.5, 6.5 * np.tan(np.deg2rad(25.0)), np.pi / 2, 0.0, 0.0, 4.5, 2.0)]
+                for _ in range(3)]
+    result = _ttc(ego, crossing)
+    assert result.ttc_s[0] == pytest.approx(0.2) and result.score == 0.0
+    narrow = time_to_collision_within_bound(ego, agents(crossing, 3), _collisions(ego, crossing), _one_lane(ego),
+                                            np.zeros(3, dtype=bool), NuplanMetricsConfig(ahead_angle_deg=20.0))
+    assert np.isinf(narrow.ttc_s[0])
 
 
 def test_time_to_collision_ignores_tracks_behind_and_a_stopped_ego():

@@ -11,7 +11,7 @@ import shapely
 from tofg_data.nuplan.vehicle import EGO_LENGTH_M, EGO_WIDTH_M
 from tofg_model.simulation.nuplan_metrics.boxes import box_corners, ego_corners, polygons
 from tofg_model.simulation.nuplan_metrics.config import DEFAULT_CONFIG, NuplanMetricsConfig
-from tofg_model.simulation.nuplan_metrics.kinematics import ego_kinematics
+from tofg_model.simulation.nuplan_metrics.kinematics import ego_speed_mps
 from tofg_model.simulation.nuplan_metrics.trace import VRU_CATEGORIES, AgentTrace, EgoTrace
 
 
@@ -92,7 +92,7 @@ def no_ego_at_fault_collisions(ego: EgoTrace, agents: AgentTrace, ego_in_one_lan
     ``ego_in_one_lane``: (S,) lanes.in_one_lane of the ego's corners."""
     rows = find_collisions(ego, agents)
     steps = agents.step()[rows]
-    ego_speed = ego_kinematics(ego).speed_mps[steps]
+    ego_speed = ego_speed_mps(ego)[steps]
     track_speed = agents.speed_mps()[rows]
     corners = ego_corners(ego.center_xy()[steps], ego.yaw[steps])
     track_polygons = polygons(box_corners(agents.x[rows], agents.y[rows], agents.yaw[rows], agents.length[rows],

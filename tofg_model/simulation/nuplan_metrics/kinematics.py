@@ -68,6 +68,14 @@ def _devkit(values: np.ndarray, window: int, order: int, deriv: int, delta_s: fl
     return np.round(_savgol(values, window, order, deriv, delta_s), DECIMALS)
 
 
+def ego_speed_mps(ego: EgoTrace) -> np.ndarray:
+    """(S,) the ego speed the collision, TTC and speed-limit metrics use: the state's own
+    (``EgoTrace.speed_mps``), as the devkit's dynamic_car_state.speed; only a trace without one
+    falls back to the Savitzky-Golay speed of its poses. A smoothed speed lags an abrupt stop by
+    a few steps, which would turn a collision of a stopped ego into an active one."""
+    return ego.speed_mps if ego.speed_mps is not None else ego_kinematics(ego).speed_mps
+
+
 def ego_kinematics(ego: EgoTrace) -> EgoKinematics:
     """The ego's derivatives at each time point (see the module docstring for the method)."""
     # approximate_derivatives: the samples are taken as equally spaced at the mean step

@@ -79,7 +79,7 @@ def nuplan_metrics(ego: EgoTrace, agents: AgentTrace, expert: EgoTrace, lanes: S
     one_lane = in_one_lane(lanes, ego_corners(center, ego.yaw))
     rows = route_rows(lanes, center, ego.yaw)
     collisions = no_ego_at_fault_collisions(ego, agents, one_lane, config)
-    drivable = drivable_area_compliance(ego, drivable_area, config)
+    drivable = drivable_area_compliance(ego, lanes, rows, drivable_area, config)
     direction = driving_direction_compliance(ego, lanes, rows, config)
     progress = ego_progress_along_expert_route(ego, expert, lanes, config)
     making = ego_is_making_progress(progress, config)

@@ -8,7 +8,7 @@ import numpy as np
 
 from tofg_data.scenes.scene_map import SceneMap
 from tofg_model.simulation.nuplan_metrics.config import DEFAULT_CONFIG, NuplanMetricsConfig
-from tofg_model.simulation.nuplan_metrics.kinematics import ego_kinematics
+from tofg_model.simulation.nuplan_metrics.kinematics import ego_speed_mps
 from tofg_model.simulation.nuplan_metrics.trace import EgoTrace
 
 
@@ -26,10 +26,14 @@ class SpeedLimitCompliance:
 
 def row_speed_limits_mps(lanes: SceneMap) -> np.ndarray:
     """(R,) each row's limit: a lane's own; a connector's the max over its incoming and outgoing
-    lanes; NaN where any of those is missing (the devkit skips the step unless all are known)."""
-    limits = lanes.speed_limit_mps.astype(np.float64).copy()
+    lanes; NaN where it or any of those is missing or 0. The devkit skips a step unless every
+    limit it gathers is truthy (speed_limit_compliance.py:135 ``if all(speed_limits)``), so a
+    limit of 0, like a missing one, means no limit is known, not a limit of 0 m/s."""
+    own = lanes.speed_limit_mps.astype(np.float64)
+    own = np.where(own == 0, np.nan, own)
+    limits = own.copy()
     for row in np.flatnonzero(lanes.is_connector):  # connectors only, a few per intersection
-        around = lanes.speed_limit_mps[np.r_[lanes.predecessors[row], lanes.successors[row]].astype(np.int64)]
+        around = own[np.r_[lanes.predecessors[row], lanes.successors[row]].astype(np.int64)]
         limits[row] = around.max() if len(around) and not np.isnan(around).any() else np.nan
     return limits
 
@@ -37,12 +41,13 @@ def row_speed_limits_mps(lanes: SceneMap) -> np.ndarray:
 def speed_limit_compliance(ego: EgoTrace, lanes: SceneMap, ego_rows: np.ndarray,
                            config: NuplanMetricsConfig = DEFAULT_CONFIG) -> SpeedLimitCompliance:
     """max(0, 1 - sum(overspeed) x mean step / (max_overspeed_mps x duration)): over-speed is the
-    ego speed above the limit of its lane / connector (``ego_rows``, lanes.route_rows), 0 off the
-    lanes or without a limit; duration = last time - first time (score 1 if not positive)."""
+    ego state's speed (kinematics.ego_speed_mps) above the limit of its lane / connector
+    (``ego_rows``, lanes.route_rows), 0 off the lanes or without a known, non-zero limit;
+    duration = last time - first time (score 1 if not positive)."""
     limits = np.full(ego.steps, np.nan)
     on_lane = ego_rows >= 0
     limits[on_lane] = row_speed_limits_mps(lanes)[ego_rows[on_lane]]
-    overspeed = np.where(np.isnan(limits), 0.0, np.maximum(ego_kinematics(ego).speed_mps - np.nan_to_num(limits), 0.0))
+    overspeed = np.where(np.isnan(limits), 0.0, np.maximum(ego_speed_mps(ego) - np.nan_to_num(limits), 0.0))
     duration_s = float(ego.time_s[-1] - ego.time_s[0]) if ego.steps else 0.0
     if duration_s <= 0:
         return SpeedLimitCompliance(score=1.0, violation_integral_m=0.0, max_overspeed_mps=0.0, overspeed_mps=overspeed)

@@ -11,7 +11,7 @@ from tofg_data.nuplan.vehicle import EGO_LENGTH_M, EGO_WIDTH_M
 from tofg_model.simulation.nuplan_metrics.boxes import box_corners, polygons
 from tofg_model.simulation.nuplan_metrics.collisions import Collisions, relative_angle_rad
 from tofg_model.simulation.nuplan_metrics.config import DEFAULT_CONFIG, NuplanMetricsConfig
-from tofg_model.simulation.nuplan_metrics.kinematics import ego_kinematics
+from tofg_model.simulation.nuplan_metrics.kinematics import ego_speed_mps
 from tofg_model.simulation.nuplan_metrics.trace import AgentTrace, EgoTrace
 
 
@@ -34,13 +34,14 @@ def time_to_collision_within_bound(ego: EgoTrace, agents: AgentTrace, collisions
                                    config: NuplanMetricsConfig = DEFAULT_CONFIG) -> TimeToCollision:
     """Per step, ego and tracks move on at their speed along their heading in ttc_time_step_s steps
     for t in arange(step, horizon, step); the TTC is the first t their boxes intersect. Tracks
-    counted: not collided at or before the step, and ahead (< 20 deg from the ego heading, seen
-    from the rear axle), or not behind (<= 150 deg) where the ego is not in one lane
-    (``ego_in_one_lane``) or is in an intersection (``ego_in_intersection``). TTC is 0 at an
-    at-fault collision step and inf where the ego is stopped (speed <= 5e-3 m/s). Score 1 if every
-    step's TTC exceeds least_min_ttc_s (the devkit's strict >), else 0."""
+    counted: not collided at or before the step, and ahead (< ahead_angle_deg, 30 deg, from the
+    ego heading, seen from the rear axle), or not behind (<= 150 deg) where the ego is not in one
+    lane (``ego_in_one_lane``) or is in an intersection (``ego_in_intersection``). The ego moves at
+    its state's speed (kinematics.ego_speed_mps). TTC is 0 at an at-fault collision step and inf
+    where the ego is stopped (speed <= 5e-3 m/s). Score 1 if every step's TTC exceeds
+    least_min_ttc_s (the devkit's strict >), else 0."""
     steps = agents.step()
-    speed = ego_kinematics(ego).speed_mps
+    speed = ego_speed_mps(ego)
     ttc = np.full(ego.steps, np.inf)
     # tracks drop out from the step of their collision on
     order = np.argsort(collisions.track)

@@ -17,12 +17,19 @@ VRU_CATEGORIES = ("pedestrian", "bicycle")
 
 @dataclass(frozen=True, eq=False)
 class EgoTrace:
-    """The ego at the simulation's time points (10 Hz, 0.1 s apart), global UTM, rear axle pose."""
+    """The ego at the simulation's time points (10 Hz, 0.1 s apart), global UTM, rear axle pose, and
+    the state's own speed where the trace has one.
+
+    ``speed_mps``: the rear-axle speed of each state, as the devkit's metrics read it
+    (dynamic_car_state.speed, state_extractors.py:177 extract_ego_velocity); the simulator's
+    states carry it (rollout.py). None for a trace of poses alone (a hand-built one), whose speed
+    is then the Savitzky-Golay derivative of the poses (kinematics.ego_speed_mps)."""
 
     time_s: np.ndarray  # (S,) seconds from the scenario start, increasing
     x: np.ndarray  # (S,) rear axle
     y: np.ndarray
     yaw: np.ndarray
+    speed_mps: np.ndarray | None = None
 
     @property
     def steps(self) -> int:
