@@ -318,8 +318,13 @@ def simulate(
     replan_s: float = typer.Option(0.5, "--replan-s", help="Seconds between replans: 0.5, the plans' own step, "
                                                            "by default; 0.1 is nuPlan's 10 Hz."),
     seed: int = typer.Option(0, "--seed", help="Seed of the scenario draw."),
-    correction: bool = typer.Option(True, "--correction/--no-correction",
-                                    help="The auto-correction (shorten an unsafe step along the plan, else stop)."),
+    correction: str = typer.Option("causal", "--correction",
+                                   help="The auto-correction (shorten an unsafe step along the plan, else stop): "
+                                        "causal (checked against the current boxes moved on at constant velocity), "
+                                        "oracle (against the logged future boxes) or off."),
+    no_correction: bool = typer.Option(False, "--no-correction", help="The same as --correction off."),
+    goal: str = typer.Option("mission", "--goal", help="Table IV's goal: mission (the scene's mission goal) or "
+                                                       "end-of-drive (the expert's state at the end)."),
     threads: int = typer.Option(1, "--threads", min=1, help="Torch threads per scenario (fixed, so the numbers "
                                                             "never depend on --workers)."),
     workers: int = typer.Option(1, "--workers", min=1, help="Scenarios run in parallel."),
@@ -336,7 +341,7 @@ def simulate(
     the nuPlan closed-loop metrics and score; tofg_model/simulation/README.md defines them all."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from tofg_model.simulation.config import CorrectionConfig, SimulationConfig
+    from tofg_model.simulation.config import CORRECTION_MODES, GOALS, CorrectionConfig, SimulationConfig
     from tofg_model.simulation.maps import MapStore
     from tofg_model.simulation.report import write_outputs
     from tofg_model.simulation.run import REFERENCE_PLANNERS, simulate as run_simulate
@@ -346,8 +351,12 @@ def simulate(
     if unknown:
         _error(f"--planners: unknown {', '.join(unknown)}; choose from {', '.join(REFERENCE_PLANNERS)}")
         raise typer.Exit(2)
+    mode = "off" if no_correction else correction
+    if mode not in CORRECTION_MODES or goal not in GOALS:
+        _error(f"--correction: choose from {', '.join(CORRECTION_MODES)}; --goal: from {', '.join(GOALS)}")
+        raise typer.Exit(2)
     config = SimulationConfig(num=num, duration_s=duration_s, replan_s=replan_s, seed=seed, threads=threads,
-                              correction=CorrectionConfig(enabled=correction))
+                              correction=CorrectionConfig(mode=mode), goal=goal)
     specs = tuple(references) + tuple(str(c) for c in checkpoints)
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=console) as bars:

@@ -182,7 +182,7 @@ def stage_names(budget: str) -> tuple[str, ...]:
 def _table_iv(out: Path, r: Reproduction) -> list[str]:
     """Table IV over the seeds' closed-loop runs, beside the reference planners, and the paper's
     ordering beside the one found here."""
-    from tofg_model.simulation.report import across_seeds, summaries_by_model
+    from tofg_model.simulation.report import across_seeds, correction_mode, summaries_by_model
 
     paths = [out / "simulate" / f"seed-{seed}" / "simulate.json" for seed in r.seeds]
     if not all(path.exists() for path in paths):
@@ -194,10 +194,12 @@ def _table_iv(out: Path, r: Reproduction) -> list[str]:
     lines = ["## Table IV: closed-loop planning (`tofg-model simulate`)", "",
              f"{ran} drives of {first['config']['duration_s']:g} s from the test logs (random anchors 20 s apart, "
              f"drawn with seed {first['config']['seed']}), a replan every {first['config']['replan_s']:g} s, perfect "
-             "tracking, agents replayed from the log, the auto-correction on (tofg_model/simulation/README.md); each "
-             "model's checkpoints of every seed, the mean over the seeds of each seed's mean over the drives ± the "
-             "spread over the seeds. Per-seed tables, with the nuPlan metrics and the per-scenario spread: "
-             "`reproduce_out/<budget>/simulate/seed-*/simulate.md`.", "", across_seeds(records), "",
+             f"tracking, agents replayed from the log, the auto-correction {correction_mode(first['config'])}, Table "
+             f"IV's goal {'the scene mission goal' if first['config'].get('goal') == 'mission' else 'the end of the drive'}"
+             " (tofg_model/simulation/README.md); each model's checkpoints of every seed, the mean over the seeds of "
+             "each seed's mean over the drives ± the spread over the seeds, and in brackets the spread over the drives "
+             "(a reference planner's seed spread is 0: the same drives every seed). Per-seed tables, with the nuPlan "
+             "metrics: `reproduce_out/<budget>/simulate/seed-*/simulate.md`.", "", across_seeds(records), "",
              "Order here (best first, the mean over seeds) and in the paper:", "",
              "| metric | here | paper |", "|---|---|---|"]
     by_name = summaries_by_model(records)

@@ -42,11 +42,11 @@ from tofg_model.simulation.planning_metrics import table_iv_metrics
 from tofg_model.simulation.rollout import roll_out
 from tofg_model.simulation.run import simulate
 from tofg_model.simulation.scenarios import draw_scenarios
-from tofg_model.simulation.world import ScenarioWorld, load_world
+from tofg_model.simulation.world import ScenarioWorld, load_world, scene_goals
 
 PNG = b"\x89PNG\r\n\x1a\n"
 PROTOCOL = SimulationConfig()  # 20 s, replans every 0.5 s, correction on
-NO_CORRECTION = replace(PROTOCOL, correction=CorrectionConfig(enabled=False))
+NO_CORRECTION = replace(PROTOCOL, correction=CorrectionConfig(mode="off"))
 
 
 def first_world(scenes: Path, scenarios: Path, location: str, config: SimulationConfig = PROTOCOL,
@@ -58,7 +58,8 @@ def first_world(scenes: Path, scenarios: Path, location: str, config: Simulation
     log = SceneLog.read(scenes, location, rows[0]["log"])
     for row in rows:
         try:
-            world = load_world(row, log, maps.lanes(location), maps.drivable(location), TofgConfig(), config)
+            world = load_world(row, log, maps.lanes(location), maps.drivable(location), TofgConfig(), config,
+                               scene_goals(scenes, location, row["log"]))
         except Exception:  # noqa: BLE001 - the history or the duration does not fit: try the next
             continue
         e = world.expert
@@ -73,9 +74,15 @@ def test_the_expert_through_the_whole_loop_is_exact_and_clean_in_every_city(city
     world = first_world(city_scenes, city_scenarios, location, moving_m=5.0)
     rollout = roll_out(world, ExpertPlanner(), PROTOCOL)
     assert len(rollout.ego.x) == PROTOCOL.steps + 1 == 201
-    table = table_iv_metrics(rollout.ego, world.expert)
+    goal, kind = world.goal("mission")
+    assert kind == "mission" and np.array_equal(goal, world.mission_goal) and np.isfinite(goal).all()
+    table = table_iv_metrics(rollout.ego, world.expert, goal[:2])
     assert table.l2_max_m == table.l2_yaw_max == table.l2_yaw_sum == 0.0
-    assert table.progress_to_goal_ratio == 1.0 and table.goal_min_m == 0.0
+    assert table.progress_to_goal_ratio == 1.0
+    # the states' speed: the log's at the start, then the straight motion's that reached each state
+    f0, e = world.frames[0], world.expert
+    assert rollout.ego.speed_mps[0] == np.hypot(world.log.ego_vx[f0], world.log.ego_vy[f0])
+    np.testing.assert_array_equal(rollout.ego.speed_mps[1:], np.hypot(np.diff(e.x), np.diff(e.y)) / np.diff(e.time_s))
     scores = nuplan_metrics(rollout.ego, world.agents, world.expert, world.lanes, world.drivable.union)
     assert scores.ego_progress_along_expert_route.score == 1.0
     assert len(scores.no_ego_at_fault_collisions.step) == 0  # no collision at all, at fault or not
@@ -91,7 +98,7 @@ class DriftPlanner:
     name = "drift"
     corrected = True
 
-    def prepare(self, world: ScenarioWorld) -> None:
+    def prepare(self, location: str) -> None:
         pass
 
     def plan(self, state: PlannerInput) -> tuple[Plan, PlanTiming]:
@@ -156,7 +163,7 @@ def test_a_vehicle_in_the_way_is_hit_without_the_correction_and_avoided_with_it(
     assert avoided.stops >= 1 and "agent" in set(avoided.reason)
     # the expert is the log: never corrected, so it drives into the parked car
     expert = roll_out(blocked, ExpertPlanner(), PROTOCOL)
-    assert expert.corrections == 0 and table_iv_metrics(expert.ego, e).l2_max_m == 0.0
+    assert expert.corrections == 0 and table_iv_metrics(expert.ego, e, blocked.mission_goal[:2]).l2_max_m == 0.0
 
 
 def test_idm_follows_its_lane_and_stops_behind_a_parked_car_without_any_correction(city_scenes, city_scenarios):

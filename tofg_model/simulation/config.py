@@ -6,17 +6,30 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 
 
+CORRECTION_MODES = ("causal", "oracle", "off")
+GOALS = ("mission", "end-of-drive")
+
+
 @dataclass(frozen=True)
 class CorrectionConfig:
     """The auto-correction (paper IV.B adds one "to avoid collision or driving out of the road" and
-    does not define it; README.md in this folder does). ``fractions``: the shortened steps tried
-    along the plan, longest first; the last, 0, is a stop."""
+    does not define it; README.md in this folder does). ``mode``: "causal" (the default) checks a
+    step against the boxes of the current frame moved on at their logged velocity, what the ego
+    sees now; "oracle" against the logged boxes of the frames the step spans (the future: a safety
+    filter no real planner has, kept to compare with); "off". ``fractions``: the shortened steps
+    tried along the plan, longest first; the last, 0, is a stop."""
 
-    enabled: bool = True
+    mode: str = "causal"
     fractions: tuple[float, ...] = (1.0, 0.75, 0.5, 0.25, 0.0)
     drivable_tolerance_m: float = 0.3  # nuPlan's drivable-area compliance threshold
 
+    @property
+    def enabled(self) -> bool:
+        return self.mode != "off"
+
     def __post_init__(self) -> None:
+        if self.mode not in CORRECTION_MODES:
+            raise ValueError(f"CorrectionConfig.mode must be one of {', '.join(CORRECTION_MODES)}, not {self.mode!r}")
         f = self.fractions
         if not f or f[-1] != 0.0 or any(not 0 <= a <= 1 for a in f) or any(a <= b for a, b in zip(f, f[1:])):
             raise ValueError("CorrectionConfig.fractions must decrease strictly within [0, 1] and end at 0 (a stop)")
@@ -42,8 +55,13 @@ class SimulationConfig:
     # on how many workers run side by side (torch's CPU results can depend on its thread count)
     threads: int = 1
     correction: CorrectionConfig = field(default_factory=CorrectionConfig)
+    # the goal Table IV's distance and progress to goal measure against: the scene's mission goal
+    # (what the planners are given), or the expert's state at the end of the drive
+    goal: str = "mission"
 
     def __post_init__(self) -> None:
+        if self.goal not in GOALS:
+            raise ValueError(f"SimulationConfig.goal must be one of {', '.join(GOALS)}, not {self.goal!r}")
         if not isinstance(self.num, int) or self.num < 1 or not isinstance(self.threads, int) or self.threads < 1:
             raise ValueError("SimulationConfig: num and threads must be ints >= 1")
         if not self.step_s > 0 or not self.duration_s >= self.step_s or not self.replan_s >= self.step_s:

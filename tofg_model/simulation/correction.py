@@ -1,15 +1,20 @@
 """The auto-correction (paper IV.B: "to avoid collision or driving out of the road", undefined there).
 
 Defined here: before the ego moves along a plan to the next replan, the steps it would take are
-checked. They are unsafe if at some step the ego's box overlaps a logged box (any category) that
-it would not overlap by staying where it is (an agent that drives into a standing ego is not
-avoided by moving less) and does not overlap now, or a corner of the box lies
-``drivable_tolerance_m`` or more outside the drivable area (nuPlan's compliance threshold) and
-farther than it lies now (so an ego already outside may still drive back). Unsafe steps are shortened along the plan: the ego covers the fraction ``a`` of the
-planned motion (the plan evaluated at ``a`` times the elapsed time), for each ``a`` of
-``CorrectionConfig.fractions`` in turn, and the first safe one is taken; the last, 0, is a stop.
-A correction fires when the fraction taken is below 1, for the reason the full step was refused
-("agent", "road" or both); a stop is counted apart. The expert, the log itself, is never corrected.
+checked against the boxes it expects at those steps. ``CorrectionConfig.mode`` says which:
+"causal" (the default) takes the boxes of the current lidar frame and moves each on at its logged
+velocity (a constant-velocity extrapolation: what the ego knows now); "oracle" takes the logged
+boxes of the frames the steps span (the future, which no real planner has: a named option only, to
+compare with); "off" does not check. The steps are unsafe if at some step the ego's box overlaps an
+expected box (any category) that it would not overlap by staying where it is (an agent that drives
+into a standing ego is not avoided by moving less) and does not overlap now, or a corner of the box
+lies ``drivable_tolerance_m`` or more outside the drivable area (nuPlan's compliance threshold) and
+farther than it lies now (so an ego already outside may still drive back). Unsafe steps are
+shortened along the plan: the ego covers the fraction ``a`` of the planned motion (the plan
+evaluated at ``a`` times the elapsed time), for each ``a`` of ``CorrectionConfig.fractions`` in
+turn, and the first safe one is taken; the last, 0, is a stop. A correction fires when the
+fraction taken is below 1, for the reason the full step was refused ("agent", "road" or both); a
+stop is counted apart. The expert, the log itself, is never corrected.
 """
 
 from __future__ import annotations
@@ -41,7 +46,7 @@ def follow(plan: Plan, world: ScenarioWorld, step: int, steps: int, config: Corr
     elapsed = t[step + 1:step + steps + 1] - t[step]
     if not config.enabled:
         return Corrected(*plan.pose_at(elapsed), fraction=1.0, reason="")
-    checker = _Checker(world, world.frames[step:step + steps + 1], *plan.pose_at(np.zeros(1)))
+    checker = _Checker(world, step, steps, config.mode, *plan.pose_at(np.zeros(1)))
     reason = ""
     for fraction in config.fractions:
         x, y, yaw = plan.pose_at(fraction * elapsed)
@@ -54,19 +59,34 @@ def follow(plan: Plan, world: ScenarioWorld, step: int, steps: int, config: Corr
     raise AssertionError("unreachable: the fractions end with a stop")
 
 
-class _Checker:
-    """The boxes of the frames ahead in one STRtree; per step, the tracks the ego would overlap if
-    it stayed where it is (moving less cannot avoid those: they come to it); how far out the ego's
-    corners are now."""
+def expected_boxes(world: ScenarioWorld, step: int, steps: int, mode: str) -> tuple[np.ndarray, ...]:
+    """The boxes the check expects at simulation steps ``step .. step + steps`` (index 0 = now):
+    (step index, track, x, y, yaw, length, width) per box. "causal": the current frame's boxes,
+    moved on at their logged (global) velocity over each step's elapsed time; "oracle": the
+    logged boxes of each step's frame."""
+    log = world.log
+    if mode == "oracle":
+        rows, counts = box_rows(log, world.frames[step:step + steps + 1])
+        return (np.repeat(np.arange(steps + 1), counts), log.box_track[rows], log.box_x[rows], log.box_y[rows],
+                log.box_yaw[rows], log.box_length[rows], log.box_width[rows])
+    now, _ = box_rows(log, world.frames[step:step + 1])
+    elapsed = world.time_s[step:step + steps + 1] - world.time_s[step]  # the clock's schedule, not an observation
+    rows = np.tile(now, steps + 1)
+    index = np.repeat(np.arange(steps + 1), len(now))
+    return (index, log.box_track[rows], log.box_x[rows] + log.box_vx[rows] * elapsed[index],
+            log.box_y[rows] + log.box_vy[rows] * elapsed[index], log.box_yaw[rows], log.box_length[rows],
+            log.box_width[rows])
 
-    def __init__(self, world: ScenarioWorld, frames: np.ndarray, x0: np.ndarray, y0: np.ndarray,
+
+class _Checker:
+    """The expected boxes of the steps ahead in one STRtree; per step, the tracks the ego would
+    overlap if it stayed where it is (moving less cannot avoid those: they come to it); how far out
+    the ego's corners are now."""
+
+    def __init__(self, world: ScenarioWorld, step: int, steps: int, mode: str, x0: np.ndarray, y0: np.ndarray,
                  yaw0: np.ndarray) -> None:
-        log = world.log
-        rows, counts = box_rows(log, frames)
-        self.step = np.repeat(np.arange(len(frames)), counts)  # 0 = now, i = i-th step ahead
-        self.track = log.box_track[rows]
-        self.tree = shapely.STRtree(polygons(box_corners(log.box_x[rows], log.box_y[rows], log.box_yaw[rows],
-                                                         log.box_length[rows], log.box_width[rows])))
+        self.step, self.track, x, y, yaw, length, width = expected_boxes(world, step, steps, mode)
+        self.tree = shapely.STRtree(polygons(box_corners(x, y, yaw, length, width)))
         self.drivable = world.drivable
         corners = ego_corners_at(x0, y0, yaw0)[0]
         self.outside_now_m = float(self.drivable.distance_outside_m(corners[:, 0], corners[:, 1]).max())

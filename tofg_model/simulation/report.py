@@ -22,7 +22,8 @@ TABLE_IV = (
     ("M_L2 (lower is better)", "max", "l2_max_m"), ("", "mean", "l2_mean_m"),
     ("", "max (yaw)", "l2_yaw_max"), ("", "mean (yaw)", "l2_yaw_mean"), ("", "sum (yaw): the paper's formula", "l2_yaw_sum"),
     ("M_dist2goal, m (lower)", "max", "goal_max_m"), ("", "min", "goal_min_m"), ("", "mean", "goal_mean_m"),
-    ("M_prog2goal (higher)", "absolute, m", "progress_to_goal_m"), ("", "relative (where the expert gets 5 m nearer)", "progress_to_goal_ratio"),
+    ("M_prog2goal (higher)", "absolute, m", "progress_to_goal_m"),
+    ("", "relative: max(0.1, ego) / max(0.1, expert)", "progress_to_goal_ratio"),
 )
 # (row label, path into a run's "nuplan" record: NuplanMetrics.to_dict())
 NUPLAN = (
@@ -71,20 +72,30 @@ def _leaf(record: dict, path: tuple[str, ...]) -> float | None:
 
 
 def summary(record: dict) -> dict[str, dict]:
-    """Per planner label: scenarios run, means of every metric, replan latency, corrections and
-    simulated seconds per wall second."""
+    """Per planner label: scenarios run, means of every metric (``drive_std``: their standard
+    deviation over the drives), replan latency, corrections (per reason) and simulated seconds per
+    wall second."""
     out = {}
     for planner in record["planners"]:
         runs = [run for r in record["results"] if "runs" in r for run in r["runs"] if run["planner"] == planner["spec"]]
         build = np.concatenate([run["replans"]["build_s"] for run in runs]) if runs else np.zeros(0)
         infer = np.concatenate([run["replans"]["inference_s"] for run in runs]) if runs else np.zeros(0)
+        table_iv = {key: [run["table_iv"][key] for run in runs] for _, _, key in TABLE_IV}
+        nuplan = {label: [_leaf(run["nuplan"], path) for run in runs] for label, path in NUPLAN}
+        route_m = [_leaf(run["nuplan"], ROUTE[0][2]) for run in runs]
         out[planner["label"]] = {
             "scenarios": len(runs),
-            "table_iv": {key: _mean([run["table_iv"][key] for run in runs]) for _, _, key in TABLE_IV},
-            "nuplan": {label: _mean([_leaf(run["nuplan"], path) for run in runs]) for label, path in NUPLAN},
-            "route_progress_m": _mean([_leaf(run["nuplan"], ROUTE[0][2]) for run in runs]),
+            "table_iv": {key: _mean(values) for key, values in table_iv.items()},
+            "nuplan": {label: _mean(values) for label, values in nuplan.items()},
+            "route_progress_m": _mean(route_m),
+            "drive_std": {**{key: _std(values) for key, values in table_iv.items()},
+                          **{label: _std(values) for label, values in nuplan.items()},
+                          "route_progress_m": _std(route_m)},
             "replan_latency_s": {"build": _stats(build), "inference": _stats(infer), "total": _stats(build + infer)},
             "corrections_per_scenario": _mean([run["corrections"] for run in runs]),
+            "corrections_per_scenario_by_reason": {
+                part: _mean([sum(part in r for r in run["replans"]["reason"]) for run in runs])
+                for part in ("agent", "road")},
             "stops_per_scenario": _mean([run["stops"] for run in runs]),
             "simulated_s_per_wall_s": (sum(run["simulated_s"] for run in runs) / sum(run["wall_s"] for run in runs)
                                        if runs else None),
@@ -95,6 +106,24 @@ def summary(record: dict) -> dict[str, dict]:
 def _mean(values: list[float | None]) -> float | None:
     finite = _finite(values)
     return float(np.mean(finite)) if finite else None
+
+
+def _std(values: list[float | None]) -> float | None:
+    finite = _finite(values)
+    return float(np.std(finite)) if finite else None
+
+
+def correction_mode(config: dict) -> str:
+    """The auto-correction's mode of a record's config ("causal", "oracle" or "off"); records
+    written before the mode existed had only ``enabled``, and their correction was the oracle."""
+    correction = config["correction"]
+    return correction.get("mode") or ("oracle" if correction.get("enabled") else "off")
+
+
+def time_row_label(record: dict) -> str:
+    """What the inference-time row measures, and on what: per replan, the CPU rebuild of the inputs
+    (TOFG, agent histories, lane graph) plus the model's forward pass."""
+    return f"CPU rebuild + model inference per replan, s ({record.get('hardware', 'hardware not recorded')})"
 
 
 def _stats(seconds: np.ndarray) -> dict[str, float | None]:
@@ -115,14 +144,20 @@ def markdown(record: dict) -> str:
 
     header = "| metric | | " + " | ".join(p["label"] for p in planners) + " |"
     rule = "|---|---|" + "---:|" * len(planners)
+    goals = [r.get("goal", {}).get("kind", "end-of-drive") for r in ok]
+    fallback = sum(kind.startswith("end-of-drive (") for kind in goals)
+    goal_text = ("the scene's mission goal" if c.get("goal", "end-of-drive") == "mission"
+                 else "the expert's state at the end of the drive") + (
+        f" ({fallback} scenes without a mission goal: the end of the drive)" if fallback else "")
     lines = [
         "# Closed-loop planning (the paper's Table IV)", "",
         f"{len(ok)} scenarios of the {record['split']} split of `{record['scenarios']}`"
         + (f" ({c['num']} asked for: only {len(record['results'])} non-overlapping drives fit in its logs)"
            if len(record["results"]) < c["num"] else "") + f", {c['duration_s']:g} s each, "
         f"the ego state every {c['step_s']:g} s, a replan every {c['replan_s']:g} s, perfect tracking, agents "
-        f"replayed from the log (non-reactive); auto-correction {'on' if c['correction']['enabled'] else 'off'}. "
-        "Means over the scenarios ± their standard deviation.", ""]
+        f"replayed from the log (non-reactive); auto-correction {correction_mode(c)}; Table IV's goal: {goal_text}; "
+        "errors at the box centre. Means over the scenarios ± their standard deviation over the drives (one run: "
+        "no seed spread here).", ""]
     if failed:
         lines += [f"{len(failed)} drawn scenarios could not run: " +
                   "; ".join(f"`{r['scenario']}` ({r['failed']})" for r in failed), ""]
@@ -134,7 +169,7 @@ def markdown(record: dict) -> str:
         lines.append(f"| {section} | {label} | " +
                      " | ".join(_cell([_leaf(run["nuplan"], path) for run in runs_of(p["spec"])]) for p in planners)
                      + " |")
-    lines.append("| inference time per replan, s | build + model, mean | " + " | ".join(
+    lines.append(f"| {time_row_label(record)} | mean | " + " | ".join(
         _cell([np.mean(np.add(run["replans"]["build_s"], run["replans"]["inference_s"])) for run in runs_of(p["spec"])],
               4) for p in planners) + " |")
     lines.append("| auto-corrections per scenario | fired (stops) | " + " | ".join(
@@ -143,7 +178,8 @@ def markdown(record: dict) -> str:
     lines.append("| | for an agent / for the road | " + " | ".join(
         " / ".join(_cell([sum(part in r for r in run["replans"]["reason"]) for run in runs_of(p["spec"])], 2)
                    for part in ("agent", "road")) for p in planners) + " |")
-    lines += ["", "## nuPlan closed-loop metrics (the devkit's definitions and thresholds)", "",
+    lines += ["", "## nuPlan closed-loop metrics (nuplan-devkit v1.2's definitions and thresholds, with the "
+              "departures listed in tofg_model/simulation/nuplan_metrics/README.md)", "",
               "Each scenario's score is the product of the multipliers (collisions, drivable area, direction, "
               "progress) times the weighted average (TTC 5, progress 5, speed limit 4, comfort 2).", "",
               "| metric | " + " | ".join(p["label"] for p in planners) + " |", "|---|" + "---:|" * len(planners)]
@@ -203,18 +239,33 @@ def summaries_by_model(records: list[dict]) -> dict[str, list[dict]]:
 def across_seeds(records: list[dict]) -> str:
     """Table IV over several runs that differ only in the training seed of their checkpoints: per
     planner (a checkpoint's model name), the mean over the runs of each run's mean over scenarios,
-    ± the standard deviation over the runs (the reference planners are the same in every run)."""
+    ± the standard deviation over the runs (the seed spread: 0 for the reference planners, the
+    same in every run), and in brackets the standard deviation over the drives (each run's,
+    averaged over the runs): how much one drive's number varies around the mean."""
     by_name = summaries_by_model(records)
     names = list(by_name)
-    rows: list[tuple[str, str, Callable[[dict], float | None]]] = [
-        (section, label, lambda s, key=key: s["table_iv"][key]) for section, label, key in TABLE_IV]
-    rows += [("M_prog2exp (higher)", "total, m", lambda s: s["route_progress_m"]),
-             ("", "ratio", lambda s: s["nuplan"]["progress along the expert route, ratio"]),
-             ("inference time per replan, s", "rebuild + model, mean", lambda s: s["replan_latency_s"]["total"]["mean"]),
-             ("auto-corrections per scenario", "fired", lambda s: s["corrections_per_scenario"]),
-             ("nuPlan scenario score (higher)", "mean", lambda s: s["nuplan"]["scenario score (higher)"])]
+    Row = tuple[str, str, Callable[[dict], float | None], Callable[[dict], float | None] | None]
+    rows: list[Row] = [(section, label, lambda s, key=key: s["table_iv"][key],
+                        lambda s, key=key: s.get("drive_std", {}).get(key)) for section, label, key in TABLE_IV]
+    route = "progress along the expert route, ratio"
+    score = "scenario score (higher)"
+    rows += [("M_prog2exp (higher)", "total, m", lambda s: s["route_progress_m"],
+              lambda s: s.get("drive_std", {}).get("route_progress_m")),
+             ("", "ratio", lambda s: s["nuplan"][route], lambda s: s.get("drive_std", {}).get(route)),
+             (time_row_label(records[0]), "mean", lambda s: s["replan_latency_s"]["total"]["mean"], None),
+             ("auto-corrections per scenario", "fired", lambda s: s["corrections_per_scenario"], None),
+             ("", "for an agent / for the road", None, None),
+             ("nuPlan scenario score (higher)", "mean", lambda s: s["nuplan"][score],
+              lambda s: s.get("drive_std", {}).get(score))]
     lines = [f"| metric | | {' | '.join(names)} |", "|---|---|" + "---:|" * len(names)]
-    for section, label, value in rows:
-        cells = [_cell([value(s) for s in by_name[name]], 4 if "time" in section else 3) for name in names]
+    for section, label, value, spread in rows:
+        if value is None:  # the corrections per reason, two numbers to a cell
+            cells = [" / ".join(_cell([s.get("corrections_per_scenario_by_reason", {}).get(part)
+                                       for s in by_name[name]], 2) for part in ("agent", "road")) for name in names]
+        else:
+            digits = 4 if "per replan" in section else 3
+            cells = [_cell([value(s) for s in by_name[name]], digits)
+                     + (f" [drives ± {_num(_mean([spread(s) for s in by_name[name]]), digits)}]" if spread else "")
+                     for name in names]
         lines.append(f"| {section} | {label} | {' | '.join(cells)} |")
     return "\n".join(lines)

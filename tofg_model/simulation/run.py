@@ -6,11 +6,14 @@ same for any number of workers; results are gathered in the scenarios' drawn ord
 from __future__ import annotations
 
 import math
+import os
+import platform
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+import polars as pl
 import torch
 
 from tofg_data.executors import make_executor
@@ -30,9 +33,9 @@ from tofg_model.simulation.planners.model_planner import ModelPlanner
 from tofg_model.simulation.planning_metrics import table_iv_metrics
 from tofg_model.simulation.rollout import roll_out
 from tofg_model.simulation.scenarios import draw_scenarios
-from tofg_model.simulation.world import load_world, scenario_name
+from tofg_model.simulation.world import load_world, scenario_name, scene_goals
 
-REFERENCE_PLANNERS: dict[str, Callable[[], Planner]] = {
+REFERENCE_PLANNERS: dict[str, Callable[[], Planner | ExpertPlanner]] = {
     "expert": ExpertPlanner, "constant-velocity": ConstantVelocityPlanner, "idm": IdmPlanner}
 
 
@@ -47,7 +50,7 @@ class ScenarioJob:
     progress: object | None = None  # queue of (unit, done, total, stage)
 
 
-def make_planner(spec: str, maps: MapStore) -> Planner:
+def make_planner(spec: str, maps: MapStore) -> Planner | ExpertPlanner:
     """A reference planner by name, or a checkpoint by path."""
     if spec in REFERENCE_PLANNERS:
         return REFERENCE_PLANNERS[spec]()
@@ -73,31 +76,45 @@ def run_scenario(job: ScenarioJob) -> dict:
     try:
         log = SceneLog.read(job.scenes, row["location"], row["log"])
         world = load_world(row, log, maps.lanes(row["location"]), maps.drivable(row["location"]), job.tofg,
-                           job.config)
-    except (SampleError, KeyError, ValueError, OSError) as exc:
+                           job.config, scene_goals(job.scenes, row["location"], row["log"]))
+    except (SampleError, KeyError, ValueError, OSError, pl.exceptions.PolarsError) as exc:
         return {"scenario": name, "failed": f"{type(exc).__name__}: {exc}"}
     expert, agents = world.expert, world.agents
+    goal, goal_kind = world.goal(job.config.goal)
     runs = []
     for i, spec in enumerate(job.planners):
         planner = make_planner(spec, maps)
-        planner.prepare(world)
+        planner.prepare(row["location"])
         start = time.perf_counter()
         rollout = roll_out(world, planner, job.config, _reporter(job.progress, name, i, len(job.planners), planner.name))
         wall_s = time.perf_counter() - start
         scores = nuplan_metrics(rollout.ego, agents, expert, world.lanes, world.drivable.union)
         runs.append({
-            "planner": spec, "table_iv": table_iv_metrics(rollout.ego, expert).to_dict(),
+            "planner": spec, "table_iv": table_iv_metrics(rollout.ego, expert, goal[:2]).to_dict(),
             "nuplan": scores.to_dict(), "corrections": rollout.corrections, "stops": rollout.stops,
             "wall_s": wall_s, "simulated_s": float(world.time_s[-1]),
             "replans": {"step": rollout.replan_step.tolist(), "fraction": rollout.fraction.tolist(),
                         "reason": list(rollout.reason),
                         "build_s": rollout.build_s.tolist(), "inference_s": rollout.inference_s.tolist()},
             "ego": {"time_s": rollout.ego.time_s.tolist(), "x": rollout.ego.x.tolist(), "y": rollout.ego.y.tolist(),
-                    "yaw": rollout.ego.yaw.tolist()},
+                    "yaw": rollout.ego.yaw.tolist(), "speed_mps": rollout.ego.speed_mps.tolist()},
         })
     return json_ready({"scenario": name, "location": row["location"], "log": row["log"],
                        "anchor_token": row["anchor_token"], "runs": runs,
+                       "goal": {"kind": goal_kind, "x": float(goal[0]), "y": float(goal[1]), "yaw": float(goal[2])},
                        "expert": {"x": expert.x.tolist(), "y": expert.y.tolist(), "yaw": expert.yaw.tolist()}})
+
+
+def hardware(threads: int) -> str:
+    """What the replan times are measured on: the CPU model, its logical cores, and the torch
+    threads each scenario used (every planner runs on the CPU here)."""
+    model = platform.processor() or platform.machine()
+    cpuinfo = Path("/proc/cpuinfo")
+    if cpuinfo.is_file():
+        names = [line.split(":", 1)[1].strip() for line in cpuinfo.read_text().splitlines()
+                 if line.startswith("model name")]
+        model = names[0] if names else model
+    return f"CPU {model}, {os.cpu_count()} logical cores, {threads} torch thread(s) per scenario"
 
 
 def json_ready(value: object) -> object:
@@ -151,6 +168,7 @@ def simulate(scenes: Path, scenarios: Path, planners: tuple[str, ...], out: Path
         jobs = [ScenarioJob(scenes, cache_dir, row, tuple(planners), config, history, queue) for row in rows]
         by_name = {r["scenario"]: r for r in pool.map_unordered(run_scenario, jobs)}
     ordered = [by_name[scenario_name(r)] for r in rows]
-    return {"config": config.to_dict(), "split": split, "scenes": str(scenes), "scenarios": str(scenarios),
+    return {"config": config.to_dict(), "hardware": hardware(config.threads), "split": split, "scenes": str(scenes),
+            "scenarios": str(scenarios),
             "planners": [{"spec": spec, "label": labels[spec]} for spec in planners], "results": ordered}
 

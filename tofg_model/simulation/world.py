@@ -9,8 +9,10 @@ does, and the replayed agents are the log's boxes at that frame, not interpolati
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
+import polars as pl
 
 from tofg_data.scenes.drivable_area import DrivableArea
 from tofg_data.scenes.scene_log import SceneLog
@@ -36,6 +38,7 @@ class ScenarioWorld:
     drivable: DrivableArea
     frames: np.ndarray
     route: np.ndarray  # roadblock ids of the scenario's route (empty if none)
+    mission_goal: np.ndarray  # (3,) x, y, yaw (rear axle) of the scene's goal pose; NaN if it has none
 
     @property
     def time_s(self) -> np.ndarray:
@@ -49,11 +52,16 @@ class ScenarioWorld:
         f = self.frames
         return EgoTrace(time_s=self.time_s, x=self.log.ego_x[f], y=self.log.ego_y[f], yaw=self.log.ego_yaw[f])
 
-    @property
-    def goal(self) -> np.ndarray:
-        """(3,) x, y, yaw of the expert at the end: the scenario's goal (paper IV.B)."""
+    def goal(self, kind: str) -> tuple[np.ndarray, str]:
+        """(3,) x, y, yaw (rear axle) of the goal Table IV measures against, and which goal it is.
+        ``kind`` "mission": the scene's mission goal (the scenes table's goal_x, goal_y, goal_yaw,
+        the goal the planners are given); "end-of-drive": the expert's state at the end of the drive.
+        A scene without a mission goal falls back to the end of the drive, and says so."""
+        if kind == "mission" and np.all(np.isfinite(self.mission_goal)):
+            return self.mission_goal, "mission"
         f = self.frames[-1]
-        return np.array([self.log.ego_x[f], self.log.ego_y[f], self.log.ego_yaw[f]])
+        end = np.array([self.log.ego_x[f], self.log.ego_y[f], self.log.ego_yaw[f]])
+        return end, "end-of-drive" if kind == "end-of-drive" else "end-of-drive (the scene has no mission goal)"
 
     @property
     def agents(self) -> AgentTrace:
@@ -93,14 +101,24 @@ def simulation_frames(log: SceneLog, anchor_frame: int, config: SimulationConfig
     return k
 
 
+def scene_goals(scenes: Path, location: str, log: str) -> np.ndarray:
+    """(N, 3) the goal pose (x, y, yaw; NaN where none) of each scene of a log, in the order of
+    ``SceneLog.scene_route`` (the scenes table's own row order, as SceneLog.read takes it)."""
+    path = Path(scenes) / "scenes" / f"location={location}" / f"log={log}" / "part-0.parquet"
+    table = pl.read_parquet(path, columns=["goal_x", "goal_y", "goal_yaw"])
+    return table.to_numpy().astype(np.float64)  # NULL (no goal pose) reads as NaN
+
+
 def load_world(row: dict, log: SceneLog, lanes: SceneMap, drivable: DrivableArea,
-               tofg: TofgConfig, config: SimulationConfig) -> ScenarioWorld:
+               tofg: TofgConfig, config: SimulationConfig, goals: np.ndarray | None = None) -> ScenarioWorld:
     """The world of one scenario row (``log``, ``anchor_token``); SampleError if it cannot run
-    (no full history before the anchor, or the log ends within the duration)."""
+    (no full history before the anchor, or the log ends within the duration). ``goals``: the log's
+    ``scene_goals``; the anchor's scene gives the mission goal (NaN without them)."""
     anchor = log.frame_of_token(row["anchor_token"])
     history_frames(log, anchor, tofg)  # raises if the history is not in the log
     frames = simulation_frames(log, anchor, config)
     scene = log.frame_scene[anchor]
     route = log.scene_route[scene] if scene >= 0 else np.zeros(0, dtype=np.int64)
-    return ScenarioWorld(name=scenario_name(row), log=log, lanes=lanes,
-                         drivable=drivable, frames=frames, route=route)
+    goal = goals[scene] if goals is not None and scene >= 0 else np.full(3, np.nan)
+    return ScenarioWorld(name=scenario_name(row), log=log, lanes=lanes, drivable=drivable, frames=frames,
+                         route=route, mission_goal=goal)

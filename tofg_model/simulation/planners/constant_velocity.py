@@ -11,7 +11,6 @@ import numpy as np
 from tofg_model.models.kinematic import FUTURE_STEP_S
 from tofg_model.simulation.plan import Plan, plan_from_ego_frame
 from tofg_model.simulation.planners.base import PlannerInput, PlanTiming
-from tofg_model.simulation.world import ScenarioWorld
 
 PLAN_STEPS = 12
 
@@ -26,7 +25,7 @@ class ConstantVelocityPlanner:
     name = "constant-velocity"
     corrected = True
 
-    def prepare(self, world: ScenarioWorld) -> None:
+    def prepare(self, location: str) -> None:
         pass
 
     def plan(self, state: PlannerInput) -> tuple[Plan, PlanTiming]:

@@ -24,7 +24,6 @@ from tofg_data.scenes.scene_log import LIGHT_STATUSES
 from tofg_data.scenes.scene_map import SceneMap
 from tofg_model.simulation.plan import Plan
 from tofg_model.simulation.planners.base import PlannerInput, PlanTiming
-from tofg_model.simulation.world import ScenarioWorld
 
 EGO_FRONT_M = EGO_REAR_AXLE_TO_CENTER_M + EGO_LENGTH_M / 2  # rear axle to front bumper
 RED = LIGHT_STATUSES.index("red")
@@ -55,20 +54,20 @@ class IdmPlanner:
     def __init__(self, config: IdmConfig = IdmConfig()) -> None:
         self.config = config
 
-    def prepare(self, world: ScenarioWorld) -> None:
+    def prepare(self, location: str) -> None:
         pass
 
     def plan(self, state: PlannerInput) -> tuple[Plan, PlanTiming]:
         start = time.perf_counter()
-        c, world = self.config, state.world
+        c = self.config
         x0, y0, yaw0 = state.ego_pose
-        rows = lane_path(world.lanes, x0, y0, yaw0, world.route, c.path_length_m)
+        rows = lane_path(state.lanes, x0, y0, yaw0, state.route, c.path_length_m)
         # successive centrelines share their end points: one line through all of them
-        path = shapely.LineString(np.concatenate([shapely.get_coordinates(world.lanes.centerline[r]) for r in rows]))
+        path = shapely.LineString(np.concatenate([shapely.get_coordinates(state.lanes.centerline[r]) for r in rows]))
         s0 = float(path.project(shapely.Point(x0, y0)))
         lead_s, lead_v = self._leader(state, path, rows, s0)
         speed = float(np.hypot(*state.ego_velocity))
-        s = self._integrate(s0, speed, lead_s, lead_v, self._desired_speed(world.lanes, rows))
+        s = self._integrate(s0, speed, lead_s, lead_v, self._desired_speed(state.lanes, rows))
         t = np.arange(len(s)) * c.dt_s
         px, py, path_heading = _along(path, s)
         # the offset from the centreline, and the heading's from the path's, fade out together
@@ -160,7 +159,7 @@ def _red_light_start(state: PlannerInput, path: shapely.LineString, rows: np.nda
     log, f = state.log, state.frame
     lo, hi = log.light_start[f], log.light_start[f + 1]
     red = set(log.light_connector_id[lo:hi][log.light_status[lo:hi] == RED].tolist())
-    lanes = state.world.lanes
+    lanes = state.lanes
     for r in rows[1:]:  # the ego's own lane: already past its start
         if lanes.is_connector[r] and int(lanes.id[r]) in red:
             start = float(path.project(shapely.Point(shapely.get_coordinates(lanes.centerline[r])[0])))

@@ -18,7 +18,6 @@ from tofg_model.models import TOFG_READERS
 from tofg_model.models.kinematic import FUTURE_STEP_S
 from tofg_model.simulation.plan import Plan, plan_from_ego_frame
 from tofg_model.simulation.planners.base import PlannerInput, PlanTiming
-from tofg_model.simulation.world import ScenarioWorld
 from tofg_model.simulation.maps import MapStore
 
 
@@ -35,12 +34,12 @@ class ModelPlanner:
         self.maps = maps
         self.name = name or f"{self.model_name} ({Path(checkpoint).parent.name})"
 
-    def prepare(self, world: ScenarioWorld) -> None:
-        self.maps.static(world.log.location, self.tofg)
+    def prepare(self, location: str) -> None:
+        self.maps.static(location, self.tofg)
 
     def plan(self, state: PlannerInput) -> tuple[Plan, PlanTiming]:
         start = time.perf_counter()
-        static = self.maps.static(state.world.log.location, self.tofg)
+        static = self.maps.static(state.log.location, self.tofg)
         sample = build_tofg(static, state.log, state.frame, self.tofg, kind="closed-loop", with_future=False,
                             with_graph=self.model_name in TOFG_READERS)
         batch = collate([sample])
