@@ -288,6 +288,19 @@ def test_the_command_writes_the_table_the_record_and_the_picture(city_scenes, ci
     assert len(record["results"]) == 2 and record["config"]["duration_s"] == 4.0
     assert record["summary"]["expert"]["table_iv"]["l2_yaw_sum"] == 0.0
     assert (out / "simulate.png").read_bytes()[:8] == PNG
+    assert record["config"]["correction"]["mode"] == "causal" and record["config"]["goal"] == "mission"
+    assert {r["goal"]["kind"] for r in record["results"]} == {"mission"}
+    assert "auto-correction causal; Table IV's goal: the scene's mission goal" in table
+    assert f"CPU rebuild + model inference per replan, s ({record['hardware']})" in table
     bad = CliRunner().invoke(app, ["simulate", "--scenes", str(city_scenes), "--scenarios", str(city_scenarios),
                                    "--planners", "expert,teleport", "--out", str(out)])
     assert bad.exit_code == 2 and "unknown teleport" in bad.output
+    bad = CliRunner().invoke(app, ["simulate", "--scenes", str(city_scenes), "--scenarios", str(city_scenarios),
+                                   "--correction", "psychic", "--out", str(out)])
+    assert bad.exit_code == 2 and "--correction: choose from causal, oracle, off" in bad.output
+    alias = CliRunner().invoke(app, ["simulate", "--scenes", str(city_scenes), "--scenarios", str(city_scenarios),
+                                     "--num", "1", "--duration-s", "2", "--planners", "expert", "--no-correction",
+                                     "--goal", "end-of-drive", "--out", str(tmp_path / "alias")])
+    assert alias.exit_code == 0, alias.output
+    record = json.loads((tmp_path / "alias" / "simulate.json").read_text(encoding="utf-8"))
+    assert record["config"]["correction"]["mode"] == "off" and record["results"][0]["goal"]["kind"] == "end-of-drive"
