@@ -191,12 +191,13 @@ def _table_iv(out: Path, r: Reproduction) -> list[str]:
     records = [json.loads(path.read_text(encoding="utf-8")) for path in paths]
     first = records[0]
     ran = sum("runs" in result for result in first["results"])
+    goal = "the scene's mission goal" if first["config"].get("goal") == "mission" else "the end of the drive"
     lines = ["## Table IV: closed-loop planning (`tofg-model simulate`)", "",
              f"{ran} drives of {first['config']['duration_s']:g} s from the test logs (random anchors 20 s apart, "
              f"drawn with seed {first['config']['seed']}), a replan every {first['config']['replan_s']:g} s, perfect "
              f"tracking, agents replayed from the log, the auto-correction {correction_mode(first['config'])}, Table "
-             f"IV's goal {'the scene mission goal' if first['config'].get('goal') == 'mission' else 'the end of the drive'}"
-             " (tofg_model/simulation/README.md); each model's checkpoints of every seed, the mean over the seeds of "
+             f"IV's goal {goal} (tofg_model/simulation/README.md); each model's checkpoints of every seed, the mean "
+             "over the seeds of "
              "each seed's mean over the drives ± the spread over the seeds, and in brackets the spread over the drives "
              "(a reference planner's seed spread is 0: the same drives every seed). Per-seed tables, with the nuPlan "
              "metrics: `reproduce_out/<budget>/simulate/seed-*/simulate.md`.", "", across_seeds(records), "",

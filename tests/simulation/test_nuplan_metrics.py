@@ -93,7 +93,8 @@ def test_rear_end_into_a_stopped_vehicle_is_at_fault():
     assert collisions.to_dict()["at_fault"] == {"vru": 0, "vehicle": 1, "object": 0}
 
 
-@pytest.mark.parametrize(("track_mps", "kind"), [(0.049, CollisionType.STOPPED_TRACK), (0.051, CollisionType.ACTIVE_FRONT)])
+@pytest.mark.parametrize(("track_mps", "kind"),
+                         [(0.049, CollisionType.STOPPED_TRACK), (0.051, CollisionType.ACTIVE_FRONT)])
 def test_a_track_is_stopped_at_the_devkits_five_centimetres_a_second(track_mps, kind):
     # idm/utils.py:191 is_track_stopped: speed <= 0.05 m/s
     ego = ego_drive(lambda t: 5.0 + 10.0 * t)

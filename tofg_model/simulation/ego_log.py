@@ -44,7 +44,8 @@ def simulated_log(log: SceneLog, step_frames: np.ndarray, x: np.ndarray, y: np.n
         out[first:last] = values
         return out
 
-    ego_x, ego_y = spliced(log.ego_x, x[j - 1] + (x[j] - x[j - 1]) * frac), spliced(log.ego_y, y[j - 1] + (y[j] - y[j - 1]) * frac)
+    ego_x = spliced(log.ego_x, x[j - 1] + (x[j] - x[j - 1]) * frac)
+    ego_y = spliced(log.ego_y, y[j - 1] + (y[j] - y[j - 1]) * frac)
     ego_yaw = spliced(log.ego_yaw, fyaw)
     pt = log.pose_timestamp_us
     before, after = pt <= t[first - 1], pt > t[last - 1]

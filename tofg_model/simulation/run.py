@@ -86,7 +86,8 @@ def run_scenario(job: ScenarioJob) -> dict:
         planner = make_planner(spec, maps)
         planner.prepare(row["location"])
         start = time.perf_counter()
-        rollout = roll_out(world, planner, job.config, _reporter(job.progress, name, i, len(job.planners), planner.name))
+        rollout = roll_out(world, planner, job.config,
+                           _reporter(job.progress, name, i, len(job.planners), planner.name))
         wall_s = time.perf_counter() - start
         scores = nuplan_metrics(rollout.ego, agents, expert, world.lanes, world.drivable.union)
         runs.append({
