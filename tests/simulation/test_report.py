@@ -32,11 +32,13 @@ def test_across_seeds_gives_the_seed_spread_and_the_drives_spread_beside_it():
     lines = table.splitlines()
     assert lines[0] == "| metric | | idm | tofg-gat |"
     # idm: 2 in both seeds (seed spread 0), drives 1 and 3 (spread 1); the model: 3 and 6 (1.5), drives 1 and 2
-    assert lines[2] == "| M_L2 (lower is better) | max | 2.000 ± 0.000 [drives ± 1.000] | 4.500 ± 1.500 [drives ± 1.500] |"
+    assert lines[2] == ("| M_L2 (lower is better) | max | 2.000 ± 0.000 [drives ± 1.000] | "
+                        "4.500 ± 1.500 [drives ± 1.500] |")
     assert f"| {time_row_label(_record((2.0, 4.0)))} | mean | 0.0300 ± 0.0000 | 0.0300 ± 0.0000 |" in lines
     # per drive, idm fired once for an agent; the model once for an agent and twice for the road
     assert "|  | for an agent / for the road | 1.00 ± 0.00 / 0.00 ± 0.00 | 1.00 ± 0.00 / 2.00 ± 0.00 |" in lines
-    assert lines[-1] == "| nuPlan scenario score (higher) | mean | 0.200 ± 0.000 [drives ± 0.100] | 0.450 ± 0.150 [drives ± 0.150] |"
+    assert lines[-1] == ("| nuPlan scenario score (higher) | mean | 0.200 ± 0.000 [drives ± 0.100] | "
+                         "0.450 ± 0.150 [drives ± 0.150] |")
 
 
 def test_simulate_md_says_which_correction_and_goal_and_what_the_time_row_measures():

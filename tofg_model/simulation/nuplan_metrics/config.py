@@ -12,7 +12,7 @@ from dataclasses import asdict, dataclass
 
 @dataclass(frozen=True)
 class NuplanMetricsConfig:
-    # no_ego_at_fault_collisions (no_ego_at_fault_collisions.py, idm/utils.py, collision_utils.py)
+    # high_level/no_ego_at_fault_collisions_statistics.yaml:8-10
     max_at_fault_vru: int = 0
     max_at_fault_vehicle: int = 0
     max_at_fault_object: int = 1
@@ -24,9 +24,9 @@ class NuplanMetricsConfig:
     behind_angle_deg: float = 150.0  # idm/utils.py:44 (is_agent_behind): angle from the ego heading above this
     # idm/utils.py:33 (is_agent_ahead, called with its default from time_to_collision_within_bound.py:90)
     ahead_angle_deg: float = 30.0
-    ego_mass_kg: float = 2000.0  # ego_delta_v_collision
+    ego_mass_kg: float = 2000.0  # utils/collision_utils.py:35 (ego_delta_v_collision's defaults)
     agent_mass_kg: float = 2000.0
-    # drivable_area_compliance
+    # high_level/drivable_area_compliance_statistics.yaml:8
     drivable_area_max_violation_m: float = 0.3
     # high_level/driving_direction_compliance_statistics.yaml:8-10 (docs and code agree)
     driving_direction_compliance_m: float = 2.0
@@ -42,9 +42,10 @@ class NuplanMetricsConfig:
     ttc_horizon_s: float = 3.0
     least_min_ttc_s: float = 0.95
     ttc_ego_stopped_speed_mps: float = 5e-3  # time_to_collision_within_bound.py:320 (stopped_speed_threshold)
-    # speed_limit_compliance
+    # high_level/speed_limit_compliance_statistics.yaml:8
     max_overspeed_mps: float = 2.23
-    # ego_is_comfortable (low_level/ego_*_statistics.yaml)
+    # ego_is_comfortable: low_level/ego_{lon_acceleration,lat_acceleration,yaw_acceleration,yaw_rate,lon_jerk,jerk}
+    # _statistics.yaml, line 7 (and 8 for the max lon accel)
     min_lon_accel_mps2: float = -4.05
     max_lon_accel_mps2: float = 2.40
     max_abs_lat_accel_mps2: float = 4.89
@@ -52,7 +53,7 @@ class NuplanMetricsConfig:
     max_abs_yaw_rate_radps: float = 0.95
     max_abs_lon_jerk_mps3: float = 4.13
     max_abs_jerk_mps3: float = 8.37
-    # scenario score weights of the weighted average
+    # the weighted average's weights: simulation/metric_aggregator/closed_loop_nonreactive_agents_weighted_average.yaml
     weight_ttc: float = 5.0
     weight_progress: float = 5.0
     weight_speed_limit: float = 4.0
