@@ -82,7 +82,7 @@ def main() -> None:
             rows = {}
             for name in TIMED_MODELS:
                 planner = ModelPlanner(untrained_checkpoint(root / f"{name}-{preset}.pt", name, preset), maps)
-                planner.prepare(world)
+                planner.prepare(row["location"])
                 t0 = time.perf_counter()
                 rollout = roll_out(world, planner, config)
                 wall = time.perf_counter() - t0

@@ -210,7 +210,9 @@ def _table_iv(out: Path, r: Reproduction) -> list[str]:
                ("M_dist2goal mean", lambda s: s["table_iv"]["goal_mean_m"], False),
                ("M_prog2goal relative", lambda s: s["table_iv"]["progress_to_goal_ratio"], True),
                ("M_prog2exp ratio", lambda s: s["nuplan"]["progress along the expert route, ratio"], True),
-               ("inference time", lambda s: s["replan_latency_s"]["total"]["mean"], False))
+               # not like for like: here the CPU rebuild plus CPU inference, in the paper a GPU inference time
+               ("time per replan (here CPU rebuild + inference; paper GPU inference)",
+                lambda s: s["replan_latency_s"]["total"]["mean"], False))
     for i, (metric, value, higher) in enumerate(metrics):
         mean = {m: float(sum(value(s) for s in by_name[m]) / len(by_name[m])) for m in present}
         here = " < ".join(sorted(present, key=lambda m: -mean[m] if higher else mean[m]))
