@@ -9,7 +9,8 @@ is EGO_REAR_AXLE_TO_CENTER_M ahead of the rear axle, the vehicle parameters the 
   (with yaw).
 - Distance to goal: from the centre to the goal's position (state_extractors.get_ego_distance_to_goal);
   max, min and mean over the steps. The goal is the scene's mission goal, or the expert's state at
-  the end of the drive (``ScenarioWorld.goal``).
+  the end of the drive (``ScenarioWorld.goal``), a rear-axle pose either way (nuPlan's mission goal
+  is one), so the expert ends 1.461 m from an end-of-drive goal.
 - Progress to goal: the distance to the goal at the start minus at the end (m,
   state_extractors.calculate_ego_progress_to_goal), and relative to the expert's by the devkit's
   calculate_relative_progress_to_goal (expert_comparisons.py:93): max(0.1, ego) / max(0.1,
