@@ -186,7 +186,7 @@ def stage_names(budget: str) -> tuple[str, ...]:
 def _table_iv(out: Path, r: Reproduction) -> list[str]:
     """Table IV over the seeds' closed-loop runs, beside the reference planners, and the paper's
     ordering beside the one found here."""
-    from tofg_model.simulation.report import across_seeds, summaries_by_model
+    from tofg_model.simulation.report import across_seeds, correction_mode, summaries_by_model
 
     paths = [out / "simulate" / f"seed-{seed}" / "simulate.json" for seed in r.seeds]
     if not all(path.exists() for path in paths):
@@ -195,13 +195,16 @@ def _table_iv(out: Path, r: Reproduction) -> list[str]:
     records = [json.loads(path.read_text(encoding="utf-8")) for path in paths]
     first = records[0]
     ran = sum("runs" in result for result in first["results"])
+    goal = "the scene's mission goal" if first["config"].get("goal") == "mission" else "the end of the drive"
     lines = ["## Table IV: closed-loop planning (`tofg-model simulate`)", "",
              f"{ran} drives of {first['config']['duration_s']:g} s from the test logs (random anchors 20 s apart, "
              f"drawn with seed {first['config']['seed']}), a replan every {first['config']['replan_s']:g} s, perfect "
-             "tracking, agents replayed from the log, the auto-correction on (tofg_model/simulation/README.md); each "
-             "model's checkpoints of every seed, the mean over the seeds of each seed's mean over the drives ± the "
-             "spread over the seeds. Per-seed tables, with the nuPlan metrics and the per-scenario spread: "
-             "`reproduce_out/<budget>/simulate/seed-*/simulate.md`.", "", across_seeds(records), "",
+             f"tracking, agents replayed from the log, the auto-correction {correction_mode(first['config'])}, Table "
+             f"IV's goal {goal} (tofg_model/simulation/README.md); each model's checkpoints of every seed, the mean "
+             "over the seeds of "
+             "each seed's mean over the drives ± the spread over the seeds, and in brackets the spread over the drives "
+             "(a reference planner's seed spread is 0: the same drives every seed). Per-seed tables, with the nuPlan "
+             "metrics: `reproduce_out/<budget>/simulate/seed-*/simulate.md`.", "", across_seeds(records), "",
              "Order here (best first, the mean over seeds) and in the paper:", "",
              "| metric | here | paper |", "|---|---|---|"]
     by_name = summaries_by_model(records)
@@ -211,7 +214,9 @@ def _table_iv(out: Path, r: Reproduction) -> list[str]:
                ("M_dist2goal mean", lambda s: s["table_iv"]["goal_mean_m"], False),
                ("M_prog2goal relative", lambda s: s["table_iv"]["progress_to_goal_ratio"], True),
                ("M_prog2exp ratio", lambda s: s["nuplan"]["progress along the expert route, ratio"], True),
-               ("inference time", lambda s: s["replan_latency_s"]["total"]["mean"], False))
+               # not like for like: here the CPU rebuild plus CPU inference, in the paper a GPU inference time
+               ("time per replan (here CPU rebuild + inference; paper GPU inference)",
+                lambda s: s["replan_latency_s"]["total"]["mean"], False))
     for i, (metric, value, higher) in enumerate(metrics):
         mean = {m: float(sum(value(s) for s in by_name[m]) / len(by_name[m])) for m in present}
         here = " < ".join(sorted(present, key=lambda m: -mean[m] if higher else mean[m]))
