@@ -159,3 +159,24 @@ def test_cli_refuses_a_model_without_attention_and_an_unknown_sample(shard_root,
     missing = runner.invoke(app, ["attention", "--checkpoint", str(save_run(tmp_path / "gat.pt", "tofg-gat")),
                                   "--shards", str(shard_root), "--sample", "ffff", "--out", str(tmp_path / "a.png")])
     assert missing.exit_code == 2 and "no sample 'ffff' in split 'test'" in missing.output
+
+
+def test_the_picture_colours_by_rank_so_the_bulk_of_the_nodes_is_not_dark():
+    from tofg_model.attention_map import PERCENTILES, colour_scale, top_rows
+
+    # a softmax over 5,000 nodes: weights spanning ten decades, most far below the heaviest
+    logits = np.random.default_rng(0).normal(0.0, 4.0, 5000)
+    weights = np.exp(logits - logits.max())
+    weights /= weights.sum()
+    norm, percent = colour_scale([weights[:2500], weights[2500:]])
+    assert list(percent) == list(PERCENTILES)
+    colour = np.asarray(norm(weights)) / (norm.Ncmap - 1)  # 0 the lowest colour, 1 the highest
+    # on a linear scale the median node sits at ~0 of the range; by rank, three quarters of the nodes
+    # are above the lowest colour, and each band holds its share of them
+    assert weights.max() / np.median(weights) > 1e4 and np.median(weights) / weights.max() < 1e-4
+    assert (colour > 0).mean() > 0.74 and 0.1 < np.median(colour) < 0.5
+    bands = np.bincount(np.searchsorted(norm.boundaries, weights, side="right").clip(1, len(PERCENTILES) - 1) - 1)
+    np.testing.assert_allclose(bands / len(weights), np.diff(PERCENTILES) / 100, atol=2e-3)
+    assert list(top_rows(np.array([0.1, 0.5, 0.1, 0.3]), 3)) == [1, 3, 0]
+    uniform, _ = colour_scale([np.full(10, 0.1)])  # one value: one band, no error
+    assert len(uniform.boundaries) == 2
