@@ -35,7 +35,7 @@ def test_card_holds_every_field_with_the_manifests_values(built, exact_scenes, t
     card = (tmp_path / "card.md").read_text()
     manifest = read_manifest(built)
     front = front_matter(card)
-    for line in ('license: "other"', 'license_name: "tofg-synthetic"', 'size_categories:\n  - "n<1K"',
+    for line in ('license: "apache-2.0"', 'size_categories:\n  - "n<1K"',
                  '  - "graph-ml"', '"synthetic"'):
         assert line in front, line
     for split in manifest.splits:
@@ -64,6 +64,7 @@ def test_card_holds_every_field_with_the_manifests_values(built, exact_scenes, t
     for section in ("## How to load", "## Licence", "## Intended use", "## Limitations"):
         assert section in card
     assert "ShardSet.open(\"shards\")" in card and "Synthetic: made by this project's generator" in card
+    assert "license_name" not in front and "Apache-2.0" in card.split("## Licence")[1].split("##")[0]
 
 
 def test_card_without_scenes_says_what_it_cannot_state_and_assumes_nuplans_terms(built):

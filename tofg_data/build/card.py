@@ -66,12 +66,17 @@ def _spread(values: np.ndarray) -> str:
     return f"{values.mean():,.0f} | " + " | ".join(f"{v:,.0f}" for v in p) + f" | {values.max():,}"
 
 
+# The toolkit's licence (LICENSE, pyproject.toml's SPDX `license`), which synthetic shards carry:
+# nothing in them comes from anyone else. Hugging Face spells its licence ids in lower case.
+LICENSE_SPDX = "Apache-2.0"
+
+
 def _licence(synthetic: bool) -> tuple[dict[str, str], str]:
     if synthetic:
-        return ({"license": "other", "license_name": "tofg-synthetic"},
+        return ({"license": LICENSE_SPDX.lower()},
                 "Synthetic: made by this project's generator from its own procedural cities, with no nuPlan "
-                "data in it. It carries the toolkit's own licence; the repository declares none yet, so ask its "
-                "owners before redistributing.")
+                f"data in it. It carries the toolkit's licence, {LICENSE_SPDX} (the repository's `LICENSE`): "
+                "reuse and redistribution are allowed under its terms.")
     return ({"license": "other", "license_name": "nuplan-terms-of-use"},
             "Derived from nuPlan logs and maps: nuPlan's terms of use apply to these shards as to the data they "
             "were built from (https://www.nuplan.org), including their limits on commercial use and "
