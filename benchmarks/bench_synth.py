@@ -2,7 +2,7 @@
 
 Prints, for one log at each density: simulated seconds per wall-clock second (simulation alone
 and with the DB + sidecar write), boxes per frame, and DB bytes per hour of log as a ratio to
-nuPlan's ~2 GB per hour (14.35 GB for the 7.21 h of mini, docs/NUPLAN_FORMAT.md 1.5).
+nuPlan's ~2 GB per hour (14.35 GB for the 7.21 h of mini, docs/NUPLAN_FORMAT.md §1.5).
 
     .venv/bin/python benchmarks/bench_synth.py [--duration-s 300]
 """

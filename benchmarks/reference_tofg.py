@@ -1,8 +1,8 @@
-"""The reference TOFG builder: TOFG_SPEC.md transcribed as plainly as possible.
+"""The reference TOFG builder: docs/TOFG_SPEC.md transcribed as plainly as possible.
 
 Two uses: the yardstick of the builder's speed benchmark (per-segment shapely rectangles and
-per-pair ``intersection(...).area``), and the second of the "two correct builders" that spec 10
-asks to agree node for node and edge for edge. It is written from the spec and the conventions
+per-pair ``intersection(...).area``), and the second of the "two correct builders" that docs/TOFG_SPEC.md §10
+asks to agree node for node and edge for edge. It is written from that page and the conventions
 of the builder's brief alone, never from the fast builder's code, so that a shared mistake is
 unlikely. Clarity first: shapely objects per segment and per box, Python loops over nodes and
 occupants, numpy only where it reads as the formula.
@@ -44,7 +44,7 @@ def wrap(angle: float) -> float:
 
 
 # ---------------------------------------------------------------------------------------------
-# static part: segments and static edges of the whole map (spec 3, 6, 10.1 - 10.4)
+# static part: segments and static edges of the whole map (docs/TOFG_SPEC.md §3, §6, §10.1-§10.4)
 
 
 @dataclass(frozen=True)
@@ -95,7 +95,7 @@ def _build_static(scene_map: SceneMap, segment_length_m: float, config: TofgConf
     for row in sorted(range(len(scene_map.id)), key=lambda r: scene_map.id[r]):
         line = scene_map.centerline[row]
         length = line.length
-        n = max(1, math.floor(length / segment_length_m + 0.5))  # spec 10.1: halves round up
+        n = max(1, math.floor(length / segment_length_m + 0.5))  # docs/TOFG_SPEC.md §10.1: halves round up
         points = shapely.get_coordinates(shapely.line_interpolate_point(line, length * np.arange(n + 1) / n))
         first_of_row[row] = len(lane)
         for j in range(n):
@@ -179,7 +179,7 @@ class Occupant:
 
 
 class EgoFrame:
-    """The ego frame at t0: origin at the rear axle, x along the ego heading (spec 2)."""
+    """The ego frame at t0: origin at the rear axle, x along the ego heading (docs/TOFG_SPEC.md §2)."""
 
     def __init__(self, x: float, y: float, yaw: float) -> None:
         self.origin = np.array([x, y])
@@ -293,7 +293,7 @@ def crop(graph: StaticGraph, ego: EgoFrame, radius_m: float) -> np.ndarray:
 
 
 def static_edges(graph: StaticGraph, kept: np.ndarray) -> list[tuple[int, int, int]]:
-    """Whole-map static edges whose both ends are kept, in node indices (spec 10.2)."""
+    """Whole-map static edges whose both ends are kept, in node indices (docs/TOFG_SPEC.md §10.2)."""
     node_of = {int(s): i for i, s in enumerate(kept)}
     return [(node_of[s], node_of[d], int(t)) for s, d, t in zip(graph.edge_src.tolist(), graph.edge_dst.tolist(),
                                                                graph.edge_type.tolist())
@@ -361,7 +361,7 @@ def _frame_boxes(log: SceneLog, f: int) -> dict[int, int]:
 
 def occupancy(rectangles: list[Polygon], tree: shapely.STRtree, mid: np.ndarray, occupants: dict[int, Occupant],
               overlap_m2: float) -> list[int]:
-    """Winning occupant index of each node, -1 where none overlaps it (spec 4, 10.5, 10.6)."""
+    """Winning occupant index of each node, -1 where none overlaps it (docs/TOFG_SPEC.md §4, §10.5, §10.6)."""
     overlapping: dict[int, list[int]] = {}
     for who, occ in occupants.items():
         for i in tree.query(occ.box, predicate="intersects"):
@@ -387,7 +387,7 @@ def traffic_lights(scene_map: SceneMap, rows: np.ndarray, log: SceneLog, f: int)
 
 def interaction_edges(winners: dict[int, list[int]], occupants: dict[int, Occupant], mid: np.ndarray, offset: int,
                       radius_m: float) -> set[tuple[int, int, int]]:
-    """Spec 6 / 10.7: the i-th rearmost node of A with the i-th rearmost of B, both directions."""
+    """docs/TOFG_SPEC.md §6, §10.7: the i-th rearmost node of A with the i-th rearmost of B, both directions."""
     def rear_to_front(who: int) -> list[int]:
         occ = occupants[who]
         heading = np.array([math.cos(occ.yaw), math.sin(occ.yaw)])
@@ -408,7 +408,7 @@ def interaction_edges(winners: dict[int, list[int]], occupants: dict[int, Occupa
 def temporal_edges(winners_before: dict[int, list[int]], occupants_before: dict[int, Occupant],
                    winners_now: dict[int, list[int]], occupants_now: dict[int, Occupant], mid: np.ndarray,
                    offset_before: int, offset_now: int) -> set[tuple[int, int, int]]:
-    """Spec 7 / 10.11: each node an occupant holds now, from the nearest node it held at the frame
+    """docs/TOFG_SPEC.md §7, §10.11: each node an occupant holds now, from the nearest node it held at the frame
     before, both measured in the occupant's own frame of their time."""
     def own_frame(occ: Occupant, i: int) -> np.ndarray:
         c, s = math.cos(occ.yaw), math.sin(occ.yaw)

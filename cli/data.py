@@ -289,7 +289,7 @@ def mine(
 ) -> None:
     """Find scenario anchors whose history and future lie inside their log.
 
-    Each anchor has the 1.5 s history and 6 s future of TOFG_SPEC.md inside its log.
+    Each anchor has the 1.5 s history and 6 s future of docs/TOFG_SPEC.md §1 inside its log.
 
     Lane changes are mined from geometry (map matching with hysteresis; moves between
     neighbouring lanes), not read from tags: real nuPlan tags only 22 frames of mini as

@@ -1,6 +1,6 @@
 """The training loss: the paper's imitation loss (section III.B), the sum over the future steps of the
 L2 distance of (x, y), plus a heading term, the sum over steps of the wrapped absolute yaw error
-(the paper has none; nuPlan's objective has an unwrapped one, MODELS.md 5.2)."""
+(the paper has none; nuPlan's objective has an unwrapped one, docs/MODELS.md §5.2)."""
 
 from __future__ import annotations
 

@@ -253,7 +253,7 @@ def test_parameter_counts_of_both_orders_near_the_papers_1_9m():
     assert abs(counts["total"] - 1_900_000) <= 0.1 * 1_900_000
     a2a_first = parameter_breakdown(BUILDERS[A2A_FIRST_NAME](None))
     assert a2a_first["total"] == counts["total"] and list(a2a_first)[2:5] == ["0:a2a", "1:a2l", "2:l2a"]
-    # the original LaneGCN layout (6 scales, a lane-to-lane stage): MODELS.md's single-mode 3,409,508
+    # the original LaneGCN layout (6 scales, a lane-to-lane stage): docs/MODELS.md §2.5's single-mode 3,409,508
     # plus the six extra actor input channels (768) and the two extra lane meta columns (256)
     original = LaneGcn(LaneGcnConfig(lane_scales=(1, 2, 4, 8, 16, 32), fusion_order=("a2l", "l2l", "l2a", "a2a")))
     assert parameter_breakdown(original)["total"] == 3_409_508 + 768 + 256

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from tofg_data.nuplan.locations import LOCATIONS
 from tofg_data.nuplan.projection import lonlat_to_utm, project_geometries, transformer, utm_to_lonlat
 
-# central meridians of the four zones (docs/NUPLAN_FORMAT.md section 2.2)
+# central meridians of the four zones (docs/NUPLAN_FORMAT.md §2.2)
 CENTRAL_MERIDIAN = {32611: -117.0, 32619: -69.0, 32617: -81.0, 32648: 105.0}
 VEGAS_TEST_POINT = (664777.776, 3999698.364)  # nuplan/database/maps_db/test/test_map_api.py
 

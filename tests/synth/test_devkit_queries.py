@@ -1,4 +1,4 @@
-"""The devkit's own query shapes (docs/NUPLAN_FORMAT.md sections 1.6, 3.1, 3.2 and the appendix),
+"""The devkit's own query shapes (docs/NUPLAN_FORMAT.md §1.6, §3.1, §3.2 and §8),
 in our words, give what the devkit expects on synth logs: no devkit needed to know that its
 scenario builder would work on them."""
 

@@ -21,7 +21,7 @@ from tofg_data.synth.generate import LOGS_DIR, MAPS_DIR, SynthConfig, generate
 # nanometres apart, which leaves micrometre-square slivers (at most ~5e-6 m2 seen); a real gap
 # along a lane is at least centimetres wide over metres, i.e. >= 1e-2 m2.
 AREA_OUTSIDE_TOLERANCE_M2 = 1e-3
-# drivable_area_compliance.py: max_violation_threshold (NUPLAN_FORMAT.md, metrics)
+# drivable_area_compliance.py: max_violation_threshold (docs/NUPLAN_FORMAT.md §5)
 COMPLIANCE_DISTANCE_M = 0.3
 ALL_CITIES = SynthConfig(logs=len(LOCATIONS), duration_s=30, seed=11,
                          locations=tuple(loc.map_name for loc in LOCATIONS))

@@ -1,4 +1,4 @@
-"""The invariants of docs/NUPLAN_FORMAT.md section 1.5 (and the appendix) on synth output,
+"""The invariants of docs/NUPLAN_FORMAT.md §1.5 (and §8) on synth output,
 checked with plain sqlite3 so they do not depend on our own reader."""
 
 from __future__ import annotations

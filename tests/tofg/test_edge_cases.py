@@ -1,4 +1,4 @@
-"""Hand-built worlds with hand-derived answers, one per rule of TOFG_SPEC.md 6-10, each checked on
+"""Hand-built worlds with hand-derived answers, one per rule of docs/TOFG_SPEC.md §6-§10, each checked on
 both builders (ours and the independent reference of benchmarks/reference_tofg.py)."""
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
-"""The worked check of TOFG_SPEC.md section 9 on both builders, and our builder against the
+"""The worked check of docs/TOFG_SPEC.md §9 on both builders, and our builder against the
 independent reference (benchmarks/reference_tofg.py) on synthetic logs, node for node and edge for
-edge (spec 10.13)."""
+edge (docs/TOFG_SPEC.md §10.13)."""
 
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ from tofg_data.tofg.static_map import build_static_map
 T, N = 5, 100  # history frames; segments of the 30 m lane at 0.3 m
 # the ego at (-200, 0), off the map; radii that take in the whole world
 WHOLE_WORLD = TofgConfig(map_radius_m=1000.0, agent_radius_m=1000.0)
-FEATURE_TOLERANCE = 1e-5  # spec 10.13
+FEATURE_TOLERANCE = 1e-5  # docs/TOFG_SPEC.md §10.13
 ANCHORS_PER_LOG = 3
 # the angle column of each float tensor
 ANGLES = {"node_features": FEATURE["flow_yaw"], "agent_history": 2, "target": 2}

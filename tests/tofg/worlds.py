@@ -1,7 +1,7 @@
 """Hand-built worlds for TOFG tests: a SceneMap and a SceneLog made in memory, with every pose
 and size chosen by the test, so that expected nodes and edges can be counted by hand.
 
-``straight_lane_world()`` is the worked check of TOFG_SPEC.md section 9: one straight 30 m lane,
+``straight_lane_world()`` is the worked check of docs/TOFG_SPEC.md §9: one straight 30 m lane,
 3.5 m wide, one 4.5 x 2 m vehicle at rest centred on it at 10 m, the ego far away. Its arguments
 make variants: other lane sizes, any vehicles (pose and velocity may be functions of time),
 extra lanes with neighbours and successors, traffic lights, a moving ego.

@@ -1,7 +1,7 @@
 """Scenario anchors from ingested scenes: geometric lane changes, random frames, tagged frames.
 
 Only logs with an ingest marker (complete logs) are read. Every anchor has the full history and
-future of TOFG_SPEC.md section 1 inside its log; anchors without are dropped and counted.
+future of docs/TOFG_SPEC.md §1 inside its log; anchors without are dropped and counted.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from tofg_data.nuplan.vehicle import EGO_REAR_AXLE_TO_CENTER_M
 
 LANE_CHANGE, RANDOM, TAG_PREFIX = "lane-change", "random", "tag:"
 EGO = "ego"
-FRAME_TOLERANCE_US = 25_000  # history frames are the nearest lidar frame (TOFG_SPEC 1)
+FRAME_TOLERANCE_US = 25_000  # history frames are the nearest lidar frame (docs/TOFG_SPEC.md §1)
 SCENARIO_COLUMNS = {
     "log": pl.Utf8, "location": pl.Utf8, "kind": pl.Utf8, "anchor_token": pl.Utf8, "anchor_timestamp_us": pl.Int64,
     "window_start_us": pl.Int64, "window_end_us": pl.Int64, "actor": pl.Utf8, "direction": pl.Utf8,
@@ -32,7 +32,7 @@ SCENARIO_COLUMNS = {
 
 @dataclass(frozen=True)
 class MineConfig:
-    """One mining run; horizons default to TOFG_SPEC.md (1.5 s history, 6 s future)."""
+    """One mining run; horizons default to docs/TOFG_SPEC.md §1 (1.5 s history, 6 s future)."""
 
     kind: str = LANE_CHANGE
     actors: str = EGO  # "ego" or "all" (every tracked vehicle)

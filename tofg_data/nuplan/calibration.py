@@ -1,4 +1,4 @@
-"""The pickled calibration blobs of nuPlan's ``lidar`` and ``camera`` tables (NUPLAN_FORMAT.md 1.2).
+"""The pickled calibration blobs of nuPlan's ``lidar`` and ``camera`` tables (docs/NUPLAN_FORMAT.md §1.2).
 
 Real files hold pickles of the devkit's ``nuplan.database.common.data_types`` list subclasses
 (``Translation``, ``Rotation``, ``CameraIntrinsic``), translation/rotation items as numpy float64

@@ -1,6 +1,6 @@
 """GeoPackage: the binary geometry codec (GPB) and a minimal, deterministic container writer.
 
-GPB layout (OGC GeoPackage 1.2 section 2.1.3; docs/NUPLAN_FORMAT.md section 2.3): ``b"GP"``,
+GPB layout (OGC GeoPackage 1.2 section 2.1.3; docs/NUPLAN_FORMAT.md §2.3): ``b"GP"``,
 version byte 0, a flags byte (bit 0 byte order of the header, bits 1-3 envelope code, bit 4 empty,
 bit 5 extended), an int32 srs id, the envelope doubles, then standard (ISO or EWKB) WKB.
 

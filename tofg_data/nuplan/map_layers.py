@@ -1,6 +1,6 @@
 """The vector layers of a nuPlan map GeoPackage, as data.
 
-Layer names and columns follow docs/NUPLAN_FORMAT.md section 2.4 (columns the devkit reads, plus
+Layer names and columns follow docs/NUPLAN_FORMAT.md §2.4 (columns the devkit reads, plus
 those of a DDL reported against a real ``sg-one-north`` map). ``required`` marks the columns the
 devkit cannot do without; those marked ``not_null`` must be INTEGER and NOT NULL in every row,
 because one NULL turns a pandas id column into floats and breaks every lookup.

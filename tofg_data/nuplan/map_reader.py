@@ -1,6 +1,6 @@
 """Read a nuPlan map (maps root JSON + GeoPackage) into a ``NuPlanMap`` in UTM metres.
 
-Follows docs/NUPLAN_FORMAT.md sections 2.1-2.4 and its appendix: the GeoPackage is opened read-only
+Follows docs/NUPLAN_FORMAT.md §2.1-§2.4 and §8: the GeoPackage is opened read-only
 with sqlite3 (no GDAL); each layer's geometry column and CRS come from ``gpkg_geometry_columns``
 and ``gpkg_spatial_ref_sys``; geometry is decoded in bulk and projected to the CRS named by
 ``meta.projectedCoordSystem``. The reader is as strict as the devkit where the devkit would break

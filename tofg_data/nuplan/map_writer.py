@@ -2,7 +2,7 @@
 
 The synthetic city generator builds its map as ``LayerData`` per layer of ``map_layers.LAYERS``;
 this module checks the columns against the layer definitions, projects UTM -> WGS84 lon/lat, and
-writes a GeoPackage laid out like a real nuPlan map (docs/NUPLAN_FORMAT.md sections 2.1-2.4).
+writes a GeoPackage laid out like a real nuPlan map (docs/NUPLAN_FORMAT.md §2.1-§2.4).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Lon/lat <-> UTM projection for nuPlan maps (docs/NUPLAN_FORMAT.md section 2.2).
+"""Lon/lat <-> UTM projection for nuPlan maps (docs/NUPLAN_FORMAT.md §2.2).
 
 Map GeoPackages store WGS84 lon/lat; log DBs store UTM metres of the city's zone. Everything here
 is vectorised over numpy arrays and always uses x = longitude / easting, y = latitude / northing

@@ -2,7 +2,7 @@
 
 One definition serves the reader (what to validate) and the writer (the DDL of a synthetic log).
 Column order and types follow the devkit's ORM classes (``nuplan/database/nuplan_db_orm/*.py``);
-the DDL spelling is what SQLAlchemy emits for SQLite (docs/NUPLAN_FORMAT.md section 1.4).
+the DDL spelling is what SQLAlchemy emits for SQLite (docs/NUPLAN_FORMAT.md §1.4).
 """
 
 from __future__ import annotations
@@ -249,7 +249,7 @@ AGENT_CATEGORIES = frozenset({"vehicle", "bicycle", "pedestrian"})
 # traffic_light_status.status text, matched case-sensitively by the devkit
 TRAFFIC_LIGHT_STATUSES: tuple[str, ...] = ("green", "yellow", "red", "unknown")
 
-# the 73 scenario tag types of the devkit's scenario mapping (docs/NUPLAN_FORMAT.md section 3.6)
+# the 73 scenario tag types of the devkit's scenario mapping (docs/NUPLAN_FORMAT.md §3.6)
 SCENARIO_TAG_TYPES: tuple[str, ...] = (
     "accelerating_at_crosswalk", "accelerating_at_stop_sign",
     "accelerating_at_stop_sign_no_crosswalk", "accelerating_at_traffic_light",

@@ -2,7 +2,7 @@
 the ego pose stream, boxes and traffic-light statuses grouped by frame (CSR), scene routes.
 
 Tracks are indexed by their token in sorted order, and the boxes of a frame are sorted by that
-index: a track's index is the stable tie-breaker of the builder (TOFG_SPEC.md 10.6).
+index: a track's index is the stable tie-breaker of the builder (docs/TOFG_SPEC.md §10.6).
 """
 
 from __future__ import annotations

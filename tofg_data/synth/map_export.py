@@ -9,7 +9,7 @@ from tofg_data.nuplan.map_writer import LayerData
 from tofg_data.synth.city import CONTROL_SIGNAL, FID_BASE, City
 
 CREATOR = "tofg-synth"
-# lane_connectors.turn_type_fid; the real code table is unverified (NUPLAN_FORMAT.md section 7),
+# lane_connectors.turn_type_fid; the real code table is unverified (docs/NUPLAN_FORMAT.md §7),
 # so these are our own, documented in data_cards/synth.md
 TURN_TYPE = {"straight": 0, "left": 1, "right": 2}
 INTERSECTION_TYPE_TRAFFIC_LIGHT, INTERSECTION_TYPE_OTHER = 1, 0

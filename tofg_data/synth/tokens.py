@@ -1,7 +1,7 @@
 """Deterministic 8-byte tokens shaped like nuPlan's (the first 8 bytes of a UUID v5).
 
 Real tokens look random and carry a ``5`` as their 13th hex digit, the version nibble of a name
-based UUID v5 (docs/NUPLAN_FORMAT.md section 1.2). ``uuid.uuid5`` per row would cost seconds per
+based UUID v5 (docs/NUPLAN_FORMAT.md §1.2). ``uuid.uuid5`` per row would cost seconds per
 million boxes, so the same shape is made vectorised: a splitmix64 hash of (log, table, row) with
 the version nibble set. Within one call the inputs are distinct; the rare hash collision is
 resolved by re-hashing with a salt, so every token of a table is unique.

@@ -1,2 +1,2 @@
-"""The TOFG representation (TOFG_SPEC.md): per-map static segments and edges, per-sample occupancy,
+"""The TOFG representation (docs/TOFG_SPEC.md): per-map static segments and edges, per-sample occupancy,
 flow, interaction and temporal edges, materialised as named tensors."""

@@ -1,4 +1,4 @@
-"""What the baselines read from the same sample (TOFG_SPEC.md 8): agent histories with a validity
+"""What the baselines read from the same sample (docs/TOFG_SPEC.md §8): agent histories with a validity
 mask, and a coarse LaneGCN-style lane graph with traffic-light and route flags."""
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
-"""One TOFG sample from a scenario anchor (TOFG_SPEC.md): crop the map's precomputed segments around
+"""One TOFG sample from a scenario anchor (docs/TOFG_SPEC.md): crop the map's precomputed segments around
 the ego, occupy them frame by frame, add interaction and temporal edges, materialise the tensors
-of spec section 8 (plus the baselines' inputs).
+of docs/TOFG_SPEC.md §8 (plus the baselines' inputs).
 
 The per-map half (``StaticMap``) is built once and shared by every sample on that map; what is
 left per sample is array work over a few thousand nodes, so the same code rebuilds graphs online

@@ -1,4 +1,4 @@
-"""The one configuration of a TOFG build (TOFG_SPEC.md): every number of the representation, typed,
+"""The one configuration of a TOFG build (docs/TOFG_SPEC.md): every number of the representation, typed,
 hashable, and stamped on every shard by its hash."""
 
 from __future__ import annotations
@@ -11,27 +11,27 @@ from pathlib import Path
 
 @dataclass(frozen=True)
 class TofgConfig:
-    """Defaults are the spec's (the ``paper`` preset)."""
+    """Defaults are docs/TOFG_SPEC.md's (the ``paper`` preset)."""
 
-    # nodes (spec 3)
+    # nodes (docs/TOFG_SPEC.md §3)
     segment_length_m: float = 0.3
     map_radius_m: float = 50.0
     default_lane_width_m: float = 3.5  # where no lane polygon covers a segment's midpoint
-    # time (spec 1)
+    # time (docs/TOFG_SPEC.md §1)
     history_frames: int = 5  # current frame included
     history_s: float = 1.5
     future_steps: int = 12
     future_step_s: float = 0.5
     frame_tolerance_s: float = 0.05  # a history time's nearest lidar frame must be this close (20 Hz + jitter)
-    # occupancy (spec 4)
+    # occupancy (docs/TOFG_SPEC.md §4)
     occupant_categories: tuple[str, ...] = ("vehicle", "bicycle")
-    overlap_area_m2: float = 1e-6  # positive-area overlap (spec 10.5)
-    # edges (spec 6)
+    overlap_area_m2: float = 1e-6  # positive-area overlap (docs/TOFG_SPEC.md §10.5)
+    # edges (docs/TOFG_SPEC.md §6)
     num_scales: int = 4
     lateral_edges: bool = True  # off for the paper-exact ablation
     lateral_width_factor: float = 1.5
     interaction_radius_m: float = 100.0
-    # baseline inputs (spec 8) [added]: agents within this radius of the ego at t0 in some history
+    # baseline inputs (docs/TOFG_SPEC.md §8) [added]: agents within this radius of the ego at t0 in some history
     # frame; lane graph resampled at a LaneGCN-like resolution
     agent_radius_m: float = 50.0
     lane_graph_segment_length_m: float = 2.0

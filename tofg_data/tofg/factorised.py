@@ -1,4 +1,4 @@
-"""The factorised storage form of a sample (TOFG_SPEC.md 8): what repeats across the T frames is kept
+"""The factorised storage form of a sample (docs/TOFG_SPEC.md §8): what repeats across the T frames is kept
 once, what is mostly zero is kept sparse, and ``materialise`` gives back exactly the tensors of
 ``sample.TENSORS``, bit for bit.
 

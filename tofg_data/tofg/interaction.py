@@ -1,4 +1,4 @@
-"""Vehicle-interaction edges (TOFG_SPEC.md 6, 10.7): within a frame, occupants A, B with centres
+"""Vehicle-interaction edges (docs/TOFG_SPEC.md §6, §10.7): within a frame, occupants A, B with centres
 closer than the interaction radius, each holding nodes, pair their nodes rear to front."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Which occupant holds each node at a frame (TOFG_SPEC.md 4, 10.5, 10.6): a segment's rectangle is
+"""Which occupant holds each node at a frame (docs/TOFG_SPEC.md §4, §10.5, §10.6): a segment's rectangle is
 occupied by the boxes it overlaps with positive area; a contested one goes to the box nearest to
 its centroid (0 inside), then to the smaller occupant index.
 

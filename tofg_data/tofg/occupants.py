@@ -1,4 +1,4 @@
-"""Who occupies the graph at a frame (TOFG_SPEC.md 1, 2, 4): the history frames of an anchor, and
+"""Who occupies the graph at a frame (docs/TOFG_SPEC.md §1, §2, §4): the history frames of an anchor, and
 per frame the ego and the boxes of occupant categories, in the ego frame at t0."""
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ class Origin:
 @dataclass(frozen=True, eq=False)
 class Occupants:
     """Occupants in the ego frame at t0, frame by frame; ``index`` 0 is the ego, 1 + k is track k
-    (tracks by token): the order of the spec's tie-breaking rules."""
+    (tracks by token): the order of the tie-breaking rules of docs/TOFG_SPEC.md §4."""
 
     frame: np.ndarray  # (O,) history frame k of each occupant, ascending
     index: np.ndarray  # (O,) ascending within a frame

@@ -1,4 +1,4 @@
-"""What one built sample holds (TOFG_SPEC.md section 8): names, dtypes and layouts of its tensors,
+"""What one built sample holds (docs/TOFG_SPEC.md §8): names, dtypes and layouts of its tensors,
 the node feature columns and the edge type codes."""
 
 from __future__ import annotations
@@ -17,12 +17,12 @@ FEATURE = {name: i for i, name in enumerate(NODE_FEATURES)}
 # baseline lane graph node columns [added]: LaneGCN-style nodes with traffic-light and route flags
 LANE_FEATURES = ("mid_x", "mid_y", "vec_x", "vec_y", "tl_red", "tl_yellow", "tl_green", "tl_none", "on_route",
                  "is_connector")
-# agent history columns, ego frame at t0 (spec 8)
+# agent history columns, ego frame at t0 (docs/TOFG_SPEC.md §8)
 AGENT_FEATURES = ("x", "y", "yaw", "vx", "vy", "length", "width")
 
 
 class EdgeType(IntEnum):
-    """Edge type codes (spec 10.12)."""
+    """Edge type codes (docs/TOFG_SPEC.md §10.12)."""
 
     SUCC_1 = 0
     SUCC_2 = 1

@@ -1,4 +1,4 @@
-"""Fine lane segments of a whole map (TOFG_SPEC.md 3 and 10.1): every centerline resampled at
+"""Fine lane segments of a whole map (docs/TOFG_SPEC.md §3 and §10.1): every centerline resampled at
 uniform arc length into ``n = max(1, floor(L / s + 0.5))`` chords, with the local lane width across
 each chord's midpoint."""
 

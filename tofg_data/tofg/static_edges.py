@@ -1,5 +1,5 @@
-"""Edges that depend on the map only, computed once per map on all its segments (TOFG_SPEC.md 6 and
-10.2-10.4): multi-scale successor / predecessor edges and lateral edges, kept as one table indexed
+"""Edges that depend on the map only, computed once per map on all its segments (docs/TOFG_SPEC.md §6 and
+§10.2-§10.4): multi-scale successor / predecessor edges and lateral edges, kept as one table indexed
 by source segment so a sample's crop gathers its edges without scanning the map."""
 
 from __future__ import annotations

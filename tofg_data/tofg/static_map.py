@@ -1,6 +1,6 @@
 """The per-map half of a TOFG build, done once and reused by every sample on that map: segments,
 widths, roadblocks, static edges, and a lane-level spatial index; ``crop`` cuts a sample's region
-out of it (TOFG_SPEC.md 3 and 10.2)."""
+out of it (docs/TOFG_SPEC.md §3 and §10.2)."""
 
 from __future__ import annotations
 

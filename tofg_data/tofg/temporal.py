@@ -1,4 +1,4 @@
-"""Temporal edges between consecutive frames (TOFG_SPEC.md 7, 10.11): every node an occupant holds
+"""Temporal edges between consecutive frames (docs/TOFG_SPEC.md §7, §10.11): every node an occupant holds
 at frame k gets one edge from the nearest node it held at k - 1, comparing positions relative to
 the occupant (its own frame at each time), so the edge follows the occupant's motion."""
 

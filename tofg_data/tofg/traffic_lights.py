@@ -1,4 +1,4 @@
-"""Traffic-light one-hot of segments at a frame (TOFG_SPEC.md 5, 10.9): red, yellow, green, none."""
+"""Traffic-light one-hot of segments at a frame (docs/TOFG_SPEC.md §5, §10.9): red, yellow, green, none."""
 
 from __future__ import annotations
 

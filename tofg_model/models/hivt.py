@@ -1,6 +1,6 @@
 """HiVT (Zhou et al., CVPR 2022) cut down to single-mode ego prediction with heading, on the baseline
 inputs of a ``TofgBatch`` (agent histories, coarse lane graph). Written from the paper's and
-MODELS.md section 3's descriptions; structure, configuration and parameter counts:
+docs/MODELS.md §3's descriptions; structure, configuration and parameter counts:
 ``tofg_model/models/hivt.md``.
 
 - Local encoder, per agent in its own frame (its last valid position and true yaw), so that the

@@ -1,7 +1,7 @@
 """The ego's state at t0 and kinematic extrapolations of it: the trivial predictors a reviewer tries
 first (``reference.py``) and the prior every learned model predicts a correction to (``prior.py``).
 
-Everything is in each sample's ego frame at t0 (TOFG_SPEC.md section 8): the ego's rear axle is at
+Everything is in each sample's ego frame at t0 (docs/TOFG_SPEC.md §2): the ego's rear axle is at
 the origin heading along +x, so its yaw at t0 is 0, and velocities are (vx, vy) in that frame.
 """
 
@@ -14,7 +14,7 @@ from tofg_data.tofg.sample import FEATURE
 from tofg_model.data.batch import TofgBatch, first_rows
 from tofg_model.metrics import wrap_angle
 
-# the spec's time grid (the same at every preset): 5 history frames over 1.5 s, 12 steps of 0.5 s
+# the time grid of docs/TOFG_SPEC.md §1 (the same at every preset): 5 history frames over 1.5 s, 12 steps of 0.5 s
 HISTORY_STEP_S = 1.5 / 4
 FUTURE_STEP_S = 0.5
 _X, _YAW, _VEL = slice(0, 2), 2, slice(3, 5)  # agent_history columns (AGENT_FEATURES)
@@ -36,7 +36,7 @@ def ego_state(batch: TofgBatch, history_step_s: float = HISTORY_STEP_S) -> tuple
 
 def tofg_ego_velocity(batch: TofgBatch) -> Tensor:
     """The ego's velocity (B, 2) read from the TOFG alone: minus the backward flow of its nodes at
-    the current frame (TOFG_SPEC.md section 4), averaged over them; 0 for a sample without any."""
+    the current frame (docs/TOFG_SPEC.md §4), averaged over them; 0 for a sample without any."""
     flow = batch.x.index_select(0, batch.ego_nodes)[:, [FEATURE["flow_vx"], FEATURE["flow_vy"]]]
     summed = flow.new_zeros((batch.num_samples, 2)).index_add(0, batch.ego_batch, -flow)
     counts = torch.bincount(batch.ego_batch, minlength=batch.num_samples).clamp(min=1)

@@ -3,7 +3,7 @@ baseline inputs of a ``TofgBatch``: ActorNet (residual 1D CNN with a feature pyr
 agent's history), MapNet (lane graph convolution with multi-scale pred/succ and left/right terms),
 a fusion cycle of distance-thresholded attention stages in a configurable order (``a2l``, ``l2a``,
 ``a2a``, and optionally LaneGCN's ``l2l``), and a residual head reading the ego's actor feature.
-Written from the paper and MODELS.md section 2; structure, configuration and parameter counts:
+Written from the paper and docs/MODELS.md §2; structure, configuration and parameter counts:
 ``tofg_model/models/lanegcn.md``.
 
 Two registry names share this module: ``lanegcn`` (A2L -> L2A -> A2A, LaneGCN's order without the
@@ -137,7 +137,7 @@ class ActorNet(nn.Module):
     """Groups of residual 1D blocks over the history; every group's output is projected to
     ``hidden`` (lateral conv + GN) and the projections are summed, as LaneGCN's feature pyramid
     does. All strides are 1: with 5 history frames LaneGCN's stride-2 groups leave lengths 3 and 2
-    that its x2 upsampling cannot line up (MODELS.md 2.5), and at stride 1 the top-down
+    that its x2 upsampling cannot line up (docs/MODELS.md §2.5), and at stride 1 the top-down
     upsampling is the identity. The actor feature is the pyramid's output at the last frame (t0)."""
 
     def __init__(self, n_in: int, channels: tuple[int, ...], blocks: int, hidden: int) -> None:

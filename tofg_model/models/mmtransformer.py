@@ -1,6 +1,6 @@
 """mmTransformer (Liu et al., CVPR 2021) cut down to ego prediction with heading, on the baseline
 inputs of a ``TofgBatch`` (agent histories, coarse lane graph). Written from the paper's and
-MODELS.md section 4's descriptions; structure, configuration and parameter counts:
+docs/MODELS.md §4's descriptions; structure, configuration and parameter counts:
 ``tofg_model/models/mmtransformer.md``.
 
 Stacked transformers over the scene in the ego frame at t0:

@@ -25,7 +25,7 @@ from tofg_model.models.model_config import ModelConfig
 
 @dataclass(frozen=True)
 class ReferenceConfig(ModelConfig):
-    """The time grid a reference predictor extrapolates on (TOFG_SPEC.md section 1)."""
+    """The time grid a reference predictor extrapolates on (docs/TOFG_SPEC.md §1)."""
 
     LABEL = "reference predictor"
 
