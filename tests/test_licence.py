@@ -44,6 +44,8 @@ def test_synthetic_cards_carry_it_and_real_ones_keep_nuplans_terms():
     demo = (REPO / "data_cards" / "demo-shards.md").read_text(encoding="utf-8")
     assert front_matter_licence(demo) == LICENSE_SPDX.lower() and "license_name" not in demo.split("---\n")[1]
     assert "declares none" not in demo
+    # the checked-in demo card is what `tofg-data card` writes for synthetic shards
+    assert f"## Licence\n\n{_licence(synthetic=True)[1]}\n" in demo
     assert LICENSE_SPDX in (REPO / "data_cards" / "synth.md").read_text(encoding="utf-8")
 
 
