@@ -36,6 +36,7 @@ from torch import nn
 from tofg_data.atomic_files import atomic_output
 from tofg_data.shards.manifest import Manifest
 from tofg_model.models import build_model
+from tofg_model.models.tofg_gat import LITERAL_TOFG_GAT
 
 FORMAT = "tofg-model-checkpoint/1"
 # the most parameters a model may have, whether from a checkpoint or --model-config: 2^27 (512 MiB
@@ -234,9 +235,11 @@ def load_weights(model: nn.Module, state: dict[str, torch.Tensor], where: Path) 
 
 
 def _saved_config(checkpoint: dict[str, Any]) -> dict[str, Any]:
-    # a config saved before models had an ``output`` setting is of the only form there was then,
-    # "absolute" (the same weights read as a residual would predict something else)
-    return {"output": "absolute", **checkpoint["model"]["config"]}
+    # a config saved before a setting existed is of the only form there was then: "absolute" before
+    # models had an ``output`` setting, and for TOFG-GAT the literal eq. 1 / eq. 2 before its
+    # conditioning settings (the same weights read another way would predict something else)
+    legacy = LITERAL_TOFG_GAT if checkpoint["model"]["name"] == "tofg-gat" else {}
+    return {"output": "absolute", **legacy, **checkpoint["model"]["config"]}
 
 
 def model_from_checkpoint(checkpoint: dict[str, Any]) -> nn.Module:

@@ -101,6 +101,12 @@ class TofgGatConfig(ModelConfig):
                 raise ValueError(f"TofgGatConfig.{name} must be true or false, got {getattr(self, name)!r}")
 
 
+# the conditioning settings that read eq. 1 and eq. 2 as written (the form first built): a sum over
+# in-edges, default initialisation, no normalisation around the attention, the decoder reading y_att
+# alone, h_ego from the current frame only
+LITERAL_TOFG_GAT = {"aggregation": "sum", "message_init": "default", "attention_norm": False,
+                    "decoder_input": "attention", "ego_history": False}
+
 # 256-wide inner layers in the embedding and decoder MLPs, 128 everywhere else: 541,732 parameters,
 # the paper's "542K" (README.md in this folder has the arithmetic)
 PAPER_542K = TofgGatConfig(embed_hidden=256, decoder_hidden=256)
