@@ -426,6 +426,46 @@ def diagnose(
 
 
 @app.command()
+def breakdown(
+    shards: str = typer.Option(..., "--shards", help="Shard set: a folder or a URL."),
+    checkpoints: list[Path] = typer.Option([], "--checkpoint", help="A trained checkpoint (repeatable)."),
+    references: str = typer.Option("constant-velocity,constant-turn-rate", "--references",
+                                   help="Reference predictors beside the checkpoints: a comma list (or none)."),
+    split: str = typer.Option("test", "--split", help="Split evaluated."),
+    out: Path | None = typer.Option(None, "--out", help="Also write the table as Markdown here."),
+) -> None:
+    """Where each model wins or loses: ADE / FDE per kind of sample.
+
+    Groups every sample of --split by what the ego does (lane change or keeps its lane; standing
+    or moving at t0; stops, slows down, steady or speeds up) and prints each model's mean errors
+    per group (tofg_model/breakdown.py defines the groups)."""
+    from tofg_data.atomic_files import write_text_atomic
+    from tofg_model.breakdown import breakdown as run_breakdown, markdown
+    from tofg_model.checkpoint import check_shards, load_checkpoint, model_from_checkpoint
+    from tofg_model.models import REFERENCES, build_model
+    from tofg_data.shards.shard_set import ShardSet
+
+    names = [] if references.strip() in ("", "none") else [r.strip() for r in references.split(",")]
+    unknown = [r for r in names if r not in REFERENCES]
+    if unknown or not (names or checkpoints):
+        _error(f"--references: unknown {', '.join(unknown)}; choose from {', '.join(REFERENCES)}" if unknown
+               else "nothing to break down: give --checkpoint or --references")
+        raise typer.Exit(2)
+    models = {}
+    with ShardSet.open(shards) as shard_set:
+        for path in checkpoints:
+            saved = load_checkpoint(path)
+            check_shards(saved, shard_set.location, shard_set.manifest)
+            models[f"{saved['model']['name']} ({path.parent.name})"] = model_from_checkpoint(saved)
+    models.update({name: build_model(name) for name in names})
+    lines = markdown(run_breakdown(models, shards, split), list(models))
+    console.print("\n".join(lines), markup=False)
+    if out is not None:
+        write_text_atomic(out, "\n".join(lines) + "\n")
+        console.print(f"written: {out}")
+
+
+@app.command()
 def report(
     folder: Path = typer.Argument(..., exists=True, file_okay=False, help="A run folder, e.g. demo_out."),
 ) -> None:

@@ -102,3 +102,18 @@ def test_diagnose_runs_on_every_model_with_probes_and_gradients(name, eight_samp
     assert (name == "tofg-gat") == bool(d.attention)
     if name == "tofg-gat":  # the phi of eq. 1 is visible in each graph layer (the torch form runs)
         assert {f"graph.{i} relu#0" for i in range(4)} <= {s.name for s in d.relu}
+
+
+def test_diagnose_and_breakdown_refuse_what_they_cannot_run(tmp_path):
+    from typer.testing import CliRunner
+
+    from cli.model import app
+
+    runner = CliRunner()
+    both = runner.invoke(app, ["diagnose", "--shards", str(tmp_path), "--model", "tofg-gat", "--checkpoint",
+                               str(tmp_path / "best.pt")])
+    assert both.exit_code == 1 and "a checkpoint or a model name, not both" in both.output
+    unknown = runner.invoke(app, ["breakdown", "--shards", str(tmp_path), "--references", "constant-speed"])
+    assert unknown.exit_code == 2 and "--references: unknown constant-speed" in unknown.output
+    nothing = runner.invoke(app, ["breakdown", "--shards", str(tmp_path), "--references", "none"])
+    assert nothing.exit_code == 2 and "nothing to break down" in nothing.output
