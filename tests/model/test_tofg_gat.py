@@ -18,7 +18,7 @@ from tofg_model.data.batch import TofgBatch, collate
 from tofg_model.loss import imitation_loss
 from tofg_model.models import MODELS, build_model, count_parameters
 from tofg_model.models.graph_layer import TofgGraphLayer, _EdgePhiSum, segment_softmax
-from tofg_model.models.tofg_gat import PAPER_542K, TofgGat, TofgGatConfig, parameter_breakdown
+from tofg_model.models.tofg_gat import LITERAL_TOFG_GAT, PAPER_542K, TofgGat, TofgGatConfig, parameter_breakdown
 from tests.model.conftest import randomise_zeroed_heads
 
 TINY = {"hidden": 16, "heads": 2, "embed_hidden": 16, "decoder_hidden": 16}
@@ -77,16 +77,22 @@ def test_parameter_counts_of_the_default_and_the_542k_configuration():
     layer = (256 * 128 + 128) + 2 * 128 + (128 * 128 + 128)
     attention = 4 * (128 * 128 + 128)
     decoder = 2 * (128 * 128 + 128) + 128 * 36 + 36
-    default = parameter_breakdown(TofgGat())
+    default = parameter_breakdown(TofgGat(TofgGatConfig(**LITERAL_TOFG_GAT)))
     assert default == {"embed": embed, "graph": 4 * layer, "no_ego_query": 128, "attention": attention,
                        "decoder": decoder, "total": 354_212}
+    # the conditioned default adds the ego-history projection (5 frames x 128 -> 128) and three
+    # LayerNorms (nodes, query, decoder input)
+    conditioned = parameter_breakdown(TofgGat())
+    assert conditioned["ego_history"] == 5 * 128 * 128 + 128
+    assert conditioned["node_norm"] == conditioned["query_norm"] == conditioned["decoder_norm"] == 2 * 128
+    assert conditioned["total"] == 354_212 + 5 * 128 * 128 + 128 + 3 * 2 * 128 == 437_028
     wide = parameter_breakdown(TofgGat(PAPER_542K))
     assert wide["embed"] == 16 * 256 + 256 + 2 * (256 * 256 + 256) + 256 * 128 + 128 == 168_832
     assert wide["decoder"] == 128 * 256 + 256 + 256 * 256 + 256 + 256 * 36 + 36 == 108_068
     assert wide["total"] == count_parameters(TofgGat(PAPER_542K)) == 541_732
     assert round(wide["total"], -3) == 542_000
     with_types = count_parameters(TofgGat(TofgGatConfig(edge_types=True)))
-    assert with_types - default["total"] == 4 * len(EdgeType) * 128
+    assert with_types - conditioned["total"] == 4 * len(EdgeType) * 128
 
 
 def test_every_parameter_receives_a_gradient(samples):

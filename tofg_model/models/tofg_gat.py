@@ -29,8 +29,10 @@ DECODER_INPUTS = ("attention", "attention+ego")
 
 @dataclass(frozen=True)
 class TofgGatConfig(ModelConfig):
-    """Widths and switches of TOFG-GAT. Defaults are the paper read literally (every layer 128 wide:
-    354,212 parameters); ``PAPER_542K`` is the configuration matching the paper's 542K."""
+    """Widths and switches of TOFG-GAT. The widths are the paper read literally (every layer 128
+    wide); the conditioning defaults are the measured best form (README.md, Conditioning: 437,028
+    parameters), ``LITERAL_TOFG_GAT`` is eq. 1 and 2 as written (354,212) and ``PAPER_542K`` the
+    literal form matching the paper's 542K."""
 
     LABEL = "TOFG-GAT"
 
@@ -60,18 +62,18 @@ class TofgGatConfig(ModelConfig):
     # "cv-residual": the decoder predicts a correction to constant velocity (read from the ego's
     # TOFG nodes) and starts at it; "absolute": the paper's form, the trajectory itself (prior.py)
     output: str = "cv-residual"
-    # conditioning (README.md, Conditioning; eq. 1 and 2 leave it open). aggregation: "sum" is eq. 1
-    # as written, "mean" divides each node's summed messages by its in-degree. message_init "zero"
-    # starts every graph layer as the identity (W2 and its bias zero). attention_norm: LayerNorm on
-    # the nodes and the query before the cross-attention, and on the decoder's input.
-    # decoder_input: "attention" is the paper's (y_att alone), "attention+ego" adds h_ego, the
-    # residual path of a Transformer attention layer. ego_history: h_ego also reads the ego's
-    # nodes of every history frame (its own past, which the current frame's nodes do not hold).
-    aggregation: str = "sum"
-    message_init: str = "default"
-    attention_norm: bool = False
-    decoder_input: str = "attention"
-    ego_history: bool = False
+    # conditioning (README.md, Conditioning; LITERAL_TOFG_GAT is the form as written). aggregation:
+    # "sum" is eq. 1 as written, "mean" divides each node's summed messages by its in-degree.
+    # message_init "zero" starts every graph layer as the identity (W2 and its bias zero).
+    # attention_norm: LayerNorm on the nodes and the query before the cross-attention, and on the
+    # decoder's input. decoder_input: "attention" is the paper's (y_att alone), "attention+ego"
+    # adds h_ego, the residual path of a Transformer attention layer. ego_history: h_ego also reads
+    # the ego's nodes of every history frame (its own past, which the current frame's nodes lack).
+    aggregation: str = "mean"
+    message_init: str = "zero"
+    attention_norm: bool = True
+    decoder_input: str = "attention+ego"
+    ego_history: bool = True
     history_frames: int = 5  # TOFG frames per sample (the spec's 1.5 s history), read by ego_history
 
     def __post_init__(self) -> None:
@@ -107,19 +109,21 @@ class TofgGatConfig(ModelConfig):
 LITERAL_TOFG_GAT = {"aggregation": "sum", "message_init": "default", "attention_norm": False,
                     "decoder_input": "attention", "ego_history": False}
 
-# 256-wide inner layers in the embedding and decoder MLPs, 128 everywhere else: 541,732 parameters,
+# the literal form with 256-wide inner layers in the embedding and decoder MLPs, 128 everywhere
+# else: 541,732 parameters,
 # the paper's "542K" (README.md in this folder has the arithmetic)
-PAPER_542K = TofgGatConfig(embed_hidden=256, decoder_hidden=256)
+PAPER_542K = TofgGatConfig(embed_hidden=256, decoder_hidden=256, **LITERAL_TOFG_GAT)
 
 
 def node_frames(batch: TofgBatch, frames: int) -> Tensor:
-    """The frame (0 oldest .. frames - 1 current) of every node (N,): a sample's nodes are its
-    frames' copies of one segment set, frame after frame (``tofg_data.tofg.sample``)."""
-    counts = torch.bincount(batch.batch, minlength=batch.num_samples)
-    start = torch.cumsum(counts, 0) - counts
-    local = torch.arange(len(batch.batch), device=batch.batch.device) - start.index_select(0, batch.batch)
-    return torch.div(local, torch.div(counts, frames, rounding_mode="floor").clamp(min=1).index_select(0, batch.batch),
-                     rounding_mode="floor").clamp(max=frames - 1)
+    """The frame (0 oldest .. frames - 1 current) of every node (N,), from its ``time_s``: a
+    sample's nodes of one frame share its time, so each sample's distinct times, in order, are its
+    frames (read from the features, not the row order, so the model stays invariant to it)."""
+    time_s = batch.x[:, FEATURE["time_s"]].double()
+    key = batch.batch.double() * 1e3 + time_s  # history times lie within (-1e3, 0]: one key per (sample, frame)
+    _, inverse = torch.unique(key, return_inverse=True)  # ascending: by sample, then by time
+    first = inverse.new_full((batch.num_samples,), len(key)).scatter_reduce(0, batch.batch, inverse, "amin")
+    return (inverse - first.index_select(0, batch.batch)).clamp(max=frames - 1)
 
 
 def mlp(sizes: list[int]) -> nn.Sequential:
@@ -249,6 +253,7 @@ def parameter_breakdown(model: TofgGat) -> dict[str, int]:
 
 
 if __name__ == "__main__":
-    for label, config in (("default", TofgGatConfig()), ("PAPER_542K", PAPER_542K)):
+    for label, config in (("default", TofgGatConfig()), ("literal", TofgGatConfig(**LITERAL_TOFG_GAT)),
+                          ("PAPER_542K", PAPER_542K)):
         counts = parameter_breakdown(TofgGat(config))
         print(f"{label}: " + ", ".join(f"{k} {v:,}" for k, v in counts.items()))
