@@ -130,9 +130,6 @@ LAYERS: tuple[Layer, ...] = (
 )
 LAYERS_BY_NAME: dict[str, Layer] = {layer.name: layer for layer in LAYERS}
 
-# the layers the devkit needs to exist in every city's gpkg (it opens all four at start)
-ALWAYS_REQUIRED_LAYERS = ("lane_connectors", "meta")
-
 # stop_polygons.stop_polygon_type_fid -> StopLineType (nuplan/common/maps/maps_datatypes.py)
 STOP_LINE_TYPES = {
     0: "PED_CROSSING",

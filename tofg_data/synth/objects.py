@@ -12,7 +12,6 @@ from tofg_data.synth.city import City
 from tofg_data.synth.network import Polylines
 
 PED_CATEGORY, PARKED_CATEGORY = "pedestrian", "vehicle"
-STATIC_CATEGORIES = ("traffic_cone", "barrier", "czone_sign", "generic_object")
 
 
 @dataclass(frozen=True)

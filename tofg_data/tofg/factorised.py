@@ -30,8 +30,6 @@ from tofg_data.tofg.sample import AGENT_FEATURES, FEATURE, LANE_FEATURES, NODE_F
 STATIC_COLUMNS = [FEATURE[c] for c in ("mid_x", "mid_y", "vec_x", "vec_y", "on_route")]
 OCCUPANT_COLUMNS = [FEATURE[c] for c in ("flow_vx", "flow_vy", "flow_yaw", "flow_yaw_rate", "occupant_is_ego")]
 LIGHT_COLUMNS = slice(FEATURE["tl_red"], FEATURE["tl_none"] + 1)
-FACTORISED = ("static_nodes", "frame_time_s", "lights", "occupied_index", "occupied_values", "static_edge_index",
-              "static_edge_type", "dynamic_edge_index", "dynamic_edge_type")
 _MATERIAL = ("node_features", "edge_index", "edge_type")
 
 # The most bytes the tensors of one materialised sample may take: by default the format's limit on
