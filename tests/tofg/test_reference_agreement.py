@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from benchmarks.reference_tofg import reference_build
+from reference_tofg import reference_build
 from tests.tofg.worlds import straight_lane_world
 from tofg_data.scenes.scene_log import SceneLog
 from tofg_data.scenes.scene_map import SceneMap
