@@ -76,12 +76,35 @@ _GEOMETRY_REQUIRED = {LANES, BASELINES, CONNECTOR_POLYGONS}
 _NON_NULL_TEXT = {(CONNECTORS, STOP_LINE_LIST)}
 
 
+def read_layers(gpkg: Path) -> tuple[int, dict[str, Layer]]:
+    """The projected EPSG code of ``gpkg`` and every layer map_reader builds from (``_READ``), each
+    checked and read in bulk; a missing layer of ``_OPTIONAL_LAYERS`` comes back empty.
+
+    Raises NuPlanFormatError (naming the gpkg path, layer, column and fid) for a file that cannot
+    be opened or is not a GeoPackage, missing layers or columns, an undefined geometry CRS, a
+    missing ``meta.projectedCoordSystem``, undecodable geometry and NULL ids."""
+    try:
+        con = sqlite3.connect(gpkg.resolve().as_uri() + "?mode=ro", uri=True)
+    except sqlite3.Error as exc:
+        raise NuPlanFormatError(gpkg, f"cannot open: {exc}") from None
+    try:
+        reader = _GpkgReader(con, gpkg)
+        epsg = reader.projected_epsg()
+        layers = {name: _empty_layer(cols) if name in _OPTIONAL_LAYERS and name not in reader.tables
+                  else reader.layer(name, geom, cols, epsg) for name, (geom, cols) in _READ.items()}
+    except sqlite3.DatabaseError as exc:
+        raise NuPlanFormatError(gpkg, f"not a readable GeoPackage: {exc}") from None
+    finally:
+        con.close()
+    return epsg, layers
+
+
 def _quote(name: str) -> str:
     return '"' + name.replace('"', '""') + '"'
 
 
 @dataclass(frozen=True)
-class _Layer:
+class Layer:
     fid: np.ndarray
     geometry: np.ndarray  # projected; all None where the geometry is not decoded
     cols: dict[str, np.ndarray]
@@ -171,7 +194,7 @@ class _GpkgReader:
         self._srs_epsg[srs_id] = epsg
         return epsg
 
-    def layer(self, name: str, with_geometry: bool, read: tuple[str, ...], epsg: int) -> _Layer:
+    def layer(self, name: str, with_geometry: bool, read: tuple[str, ...], epsg: int) -> Layer:
         """Check a layer's schema and values, then read ``fid``, the geometry and ``read`` columns."""
         spec = LAYERS_BY_NAME[name]
         present = self.columns_of(name)
@@ -243,7 +266,7 @@ class _GpkgReader:
                 cols[col] = pa.array(raw, type=pa.float64()).to_numpy(zero_copy_only=False)
             else:
                 cols[col] = np.array(raw, dtype=object)
-        return _Layer(fid, geometry, cols)
+        return Layer(fid, geometry, cols)
 
     def _check_storage(self, layer: str, allowed: dict[str, tuple[str, ...]]) -> None:
         cases = " ".join(
@@ -274,9 +297,9 @@ def _sql_text(value: str) -> str:
     return "'" + value.replace("'", "''") + "'"
 
 
-def _empty_layer(read: tuple[str, ...]) -> _Layer:
+def _empty_layer(read: tuple[str, ...]) -> Layer:
     """A layer with no rows: what a map without one of ``_OPTIONAL_LAYERS`` holds of it."""
     types = {c.name: c.sql_type for layer in LAYERS_BY_NAME.values() for c in layer.columns}
     empty = {INT: np.zeros(0, np.int64), REAL: np.zeros(0, np.float64)}
-    return _Layer(np.zeros(0, np.int64), np.zeros(0, dtype=object),
+    return Layer(np.zeros(0, np.int64), np.zeros(0, dtype=object),
                   {col: empty.get(types[col], np.zeros(0, dtype=object)) for col in read})

@@ -1,30 +1,37 @@
 """Read a nuPlan map (maps root JSON + GeoPackage) into a ``NuPlanMap`` in UTM metres.
 
-Follows docs/NUPLAN_FORMAT.md §2.1-§2.4 and §8: the GeoPackage is opened read-only
-with sqlite3 (no GDAL); each layer's geometry column and CRS come from ``gpkg_geometry_columns``
-and ``gpkg_spatial_ref_sys``; geometry is decoded in bulk and projected to the CRS named by
-``meta.projectedCoordSystem``. The reader is as strict as the devkit where the devkit would break
-or silently return wrong data: every such problem is a NuPlanFormatError naming the file, layer,
-column and fid.
+Follows docs/NUPLAN_FORMAT.md §2.1-§2.4 and §8: the maps JSON names the version, and so the
+``map.gpkg``; ``gpkg_reader.py`` reads its layers (read-only sqlite3, no GDAL, geometry projected
+to the CRS named by ``meta.projectedCoordSystem``); this module checks them against each other
+(ids, references, one baseline per lane) and builds the lane graph and the tables. The reader is
+as strict as the devkit where the devkit would break or silently return wrong data: every such
+problem is a NuPlanFormatError naming the file, layer, column and fid.
 """
 
 from __future__ import annotations
 
 import json
-import sqlite3
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import polars as pl
-import pyarrow as pa
-import pyproj
 import shapely
 
 from tofg_data.nuplan.errors import NuPlanFormatError
-from tofg_data.nuplan.geopackage import decode_gpb
+from tofg_data.nuplan.gpkg_reader import (
+    BASELINES,
+    CONNECTOR_POLYGONS,
+    CONNECTORS,
+    LANES,
+    ROADBLOCK_CONNECTORS,
+    ROADBLOCKS,
+    STOP_LINE_LIST,
+    STOP_LINES,
+    Layer,
+    read_layers,
+)
 from tofg_data.nuplan.locations import MAPS_JSON_NAME
-from tofg_data.nuplan.map_layers import INT, LAYERS_BY_NAME, REAL, STOP_LINE_TYPES
+from tofg_data.nuplan.map_layers import STOP_LINE_TYPES
 from tofg_data.nuplan.map_model import (
     NO_ID,
     FeatureTable,
@@ -33,7 +40,6 @@ from tofg_data.nuplan.map_model import (
     RoadblockTable,
     StopLineTable,
 )
-from tofg_data.nuplan.projection import project_geometries
 
 
 def read_map(maps_root: Path, map_name: str) -> NuPlanMap:
@@ -47,19 +53,7 @@ def read_map(maps_root: Path, map_name: str) -> NuPlanMap:
     root = Path(maps_root)
     version = _map_version(root, map_name)
     gpkg = map_gpkg_path(root, map_name)
-    try:
-        con = sqlite3.connect(gpkg.resolve().as_uri() + "?mode=ro", uri=True)
-    except sqlite3.Error as exc:
-        raise NuPlanFormatError(gpkg, f"cannot open: {exc}") from None
-    try:
-        reader = _GpkgReader(con, gpkg)
-        epsg = reader.projected_epsg()
-        layers = {name: _empty_layer(cols) if name in _OPTIONAL_LAYERS and name not in reader.tables
-                  else reader.layer(name, geom, cols, epsg) for name, (geom, cols) in _READ.items()}
-    except sqlite3.DatabaseError as exc:
-        raise NuPlanFormatError(gpkg, f"not a readable GeoPackage: {exc}") from None
-    finally:
-        con.close()
+    epsg, layers = read_layers(gpkg)
     return _build_map(gpkg, map_name, version, epsg, layers)
 
 
@@ -119,7 +113,7 @@ def _csr(
 class _Builder:
     """Cross-layer checks and the assembly of the model tables."""
 
-    def __init__(self, path: Path, layers: dict[str, _Layer]) -> None:
+    def __init__(self, path: Path, layers: dict[str, Layer]) -> None:
         self.path, self.layers = path, layers
 
     def error(self, reason: str, table: str, column: str | None, row: int | None) -> NuPlanFormatError:
@@ -199,7 +193,7 @@ class _Builder:
         return rows, ids
 
 
-def _neighbours(lanes: _Layer) -> tuple[np.ndarray, np.ndarray]:
+def _neighbours(lanes: Layer) -> tuple[np.ndarray, np.ndarray]:
     """Left / right neighbour ids: same roadblock, lane_index - 1 / + 1 (-1 if none).
 
     A repeated (roadblock, lane_index) slot resolves to its lowest lane id, deterministically.
@@ -220,13 +214,13 @@ def _neighbours(lanes: _Layer) -> tuple[np.ndarray, np.ndarray]:
     return out[0], out[1]
 
 
-def _feature(layer: _Layer, type_column: str | None = None) -> FeatureTable:
+def _feature(layer: Layer, type_column: str | None = None) -> FeatureTable:
     n = len(layer.fid)
     type_id = layer.cols[type_column] if type_column else np.full(n, NO_ID, dtype=np.int64)
     return FeatureTable(layer.fid, type_id, layer.geometry)
 
 
-def _build_map(gpkg: Path, map_name: str, version: str, epsg: int, layers: dict[str, _Layer]) -> NuPlanMap:
+def _build_map(gpkg: Path, map_name: str, version: str, epsg: int, layers: dict[str, Layer]) -> NuPlanMap:
     b = _Builder(gpkg, layers)
     lanes, conn = layers[LANES], layers[CONNECTORS]
     rb, rbc = layers[ROADBLOCKS], layers[ROADBLOCK_CONNECTORS]
