@@ -17,7 +17,7 @@ from tofg_model.data import TofgBatch, collate
 from tofg_model.diagnostics.diagnose import Diagnosis, diagnose
 
 
-def _batches(shard_set: ShardSet, split: str, samples: int, batch_size: int) -> list[TofgBatch]:
+def spread_batches(shard_set: ShardSet, split: str, samples: int, batch_size: int) -> list[TofgBatch]:
     """``samples`` samples spread evenly over ``split`` (consecutive samples are frames of one drive,
     nearly alike; a probe fitted on them alone would not generalise), in batches."""
     if split not in shard_set.splits or shard_set.__len__(split) == 0:
@@ -48,9 +48,9 @@ def diagnose_shards(shards: str | Path, *, checkpoint: Path | None = None, model
         else:
             torch.manual_seed(seed)
             name, net = model, bounded_model(model, model_config)
-        batches = _batches(shard_set, split, samples, batch_size)
-        fit = _batches(shard_set, fit_split, fit_samples, batch_size) if fit_samples else []
-        train_batch = fit[0] if fit else _batches(shard_set, fit_split, batch_size, batch_size)[0]
+        batches = spread_batches(shard_set, split, samples, batch_size)
+        fit = spread_batches(shard_set, fit_split, fit_samples, batch_size) if fit_samples else []
+        train_batch = fit[0] if fit else spread_batches(shard_set, fit_split, batch_size, batch_size)[0]
     return diagnose(name, net, batches, fit, train_batch, heading_weight)
 
 
