@@ -155,16 +155,17 @@ def _run_stage(argv: list[str]) -> None:
 
 
 def write_results(out: Path, budget: str, results: Path) -> Path:
-    """RESULTS.md from the finished stages of ``out``: the tables, the margins over constant
-    velocity, the learning curves, the data and the exact commands with their wall times."""
+    """RESULTS.md from the finished stages of ``out``: the tables, the margins over the best
+    reference predictor, the learning curves, the data and the exact commands with their wall times."""
     r = REPRODUCTIONS[budget]
     report = out / "report"
     names = stage_names(budget)
     stages = {s: json.loads((out / "_stages" / f"{s}.json").read_text(encoding="utf-8")) for s in names}
     compared = json.loads((report / "compare.json").read_text(encoding="utf-8"))
     results.mkdir(parents=True, exist_ok=True)
-    for picture in ("compare.png", "curves.png"):
-        shutil.copyfile(report / picture, results / picture)
+    for picture in ("compare.png", "curves.png", "compute.png"):
+        if (report / picture).exists():  # compute.png: not in a report made before it existed
+            shutil.copyfile(report / picture, results / picture)
     with ShardSet.open(out / "shards") as shard_set:
         per_split = {split: shard_set.__len__(split) for split in ("train", "val", "test") if split in shard_set.splits}
     total_s = sum(s["seconds"] for s in stages.values())
@@ -180,7 +181,10 @@ def write_results(out: Path, budget: str, results: Path) -> Path:
     # compare.md's headings one level down, under this file's title
     lines += [f"#{line}" if line.startswith("#") else line
               for line in (report / "compare.md").read_text(encoding="utf-8").splitlines()]
-    lines += ["", "![validation ADE per epoch](curves.png)", "", "![errors](compare.png)", ""]
+    lines += ["", "![validation ADE per epoch](curves.png)", ""]
+    if (results / "compute.png").exists():
+        lines += ["![validation ADE against training time](compute.png)", ""]
+    lines += ["![errors](compare.png)", ""]
     lines += _against_the_paper({row["model"]: row for row in compared["rows"]}, compared["table_i"])
     lines += _table_iv(out, r)
     picture = out / "simulate" / f"seed-{r.seeds[0]}" / "simulate.png"
@@ -205,7 +209,7 @@ def stage_names(budget: str) -> tuple[str, ...]:
 def _table_iv(out: Path, r: Reproduction) -> list[str]:
     """Table IV over the seeds' closed-loop runs, beside the reference planners, and the paper's
     ordering beside the one found here."""
-    from tofg_model.simulation.report import across_seeds, summaries_by_model
+    from tofg_model.simulation.report import across_seeds, correction_mode, summaries_by_model
 
     paths = [out / "simulate" / f"seed-{seed}" / "simulate.json" for seed in r.seeds]
     if not all(path.exists() for path in paths):
@@ -214,13 +218,16 @@ def _table_iv(out: Path, r: Reproduction) -> list[str]:
     records = [json.loads(path.read_text(encoding="utf-8")) for path in paths]
     first = records[0]
     ran = sum("runs" in result for result in first["results"])
+    goal = "the scene's mission goal" if first["config"].get("goal") == "mission" else "the end of the drive"
     lines = ["## Table IV: closed-loop planning (`tofg-model simulate`)", "",
              f"{ran} drives of {first['config']['duration_s']:g} s from the test logs (random anchors 20 s apart, "
              f"drawn with seed {first['config']['seed']}), a replan every {first['config']['replan_s']:g} s, perfect "
-             "tracking, agents replayed from the log, the auto-correction on (tofg_model/simulation/README.md); each "
-             "model's checkpoints of every seed, the mean over the seeds of each seed's mean over the drives ± the "
-             "spread over the seeds. Per-seed tables, with the nuPlan metrics and the per-scenario spread: "
-             "`reproduce_out/<budget>/simulate/seed-*/simulate.md`.", "", across_seeds(records), "",
+             f"tracking, agents replayed from the log, the auto-correction {correction_mode(first['config'])}, Table "
+             f"IV's goal {goal} (tofg_model/simulation/README.md); each model's checkpoints of every seed, the mean "
+             "over the seeds of "
+             "each seed's mean over the drives ± the spread over the seeds, and in brackets the spread over the drives "
+             "(a reference planner's seed spread is 0: the same drives every seed). Per-seed tables, with the nuPlan "
+             "metrics: `reproduce_out/<budget>/simulate/seed-*/simulate.md`.", "", across_seeds(records), "",
              "Order here (best first, the mean over seeds) and in the paper:", "",
              "| metric | here | paper |", "|---|---|---|"]
     by_name = summaries_by_model(records)
@@ -230,7 +237,9 @@ def _table_iv(out: Path, r: Reproduction) -> list[str]:
                ("M_dist2goal mean", lambda s: s["table_iv"]["goal_mean_m"], False),
                ("M_prog2goal relative", lambda s: s["table_iv"]["progress_to_goal_ratio"], True),
                ("M_prog2exp ratio", lambda s: s["nuplan"]["progress along the expert route, ratio"], True),
-               ("inference time", lambda s: s["replan_latency_s"]["total"]["mean"], False))
+               # not like for like: here the CPU rebuild plus CPU inference, in the paper a GPU inference time
+               ("time per replan (here CPU rebuild + inference; paper GPU inference)",
+                lambda s: s["replan_latency_s"]["total"]["mean"], False))
     for i, (metric, value, higher) in enumerate(metrics):
         mean = {m: float(sum(value(s) for s in by_name[m]) / len(by_name[m])) for m in present}
         here = " < ".join(sorted(present, key=lambda m: -mean[m] if higher else mean[m]))

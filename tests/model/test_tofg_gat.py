@@ -18,7 +18,7 @@ from tofg_model.data.batch import TofgBatch, collate
 from tofg_model.loss import imitation_loss
 from tofg_model.models import MODELS, build_model, count_parameters
 from tofg_model.models.graph_layer import TofgGraphLayer, _EdgePhiSum, segment_softmax
-from tofg_model.models.tofg_gat import PAPER_542K, TofgGat, TofgGatConfig, parameter_breakdown
+from tofg_model.models.tofg_gat import LITERAL_TOFG_GAT, PAPER_542K, TofgGat, TofgGatConfig, parameter_breakdown
 from tests.model.conftest import randomise_zeroed_heads
 
 TINY = {"hidden": 16, "heads": 2, "embed_hidden": 16, "decoder_hidden": 16}
@@ -77,16 +77,22 @@ def test_parameter_counts_of_the_default_and_the_542k_configuration():
     layer = (256 * 128 + 128) + 2 * 128 + (128 * 128 + 128)
     attention = 4 * (128 * 128 + 128)
     decoder = 2 * (128 * 128 + 128) + 128 * 36 + 36
-    default = parameter_breakdown(TofgGat())
+    default = parameter_breakdown(TofgGat(TofgGatConfig(**LITERAL_TOFG_GAT)))
     assert default == {"embed": embed, "graph": 4 * layer, "no_ego_query": 128, "attention": attention,
                        "decoder": decoder, "total": 354_212}
+    # the conditioned default adds the ego-history projection (5 frames x 128 -> 128) and three
+    # LayerNorms (nodes, query, decoder input)
+    conditioned = parameter_breakdown(TofgGat())
+    assert conditioned["ego_history"] == 5 * 128 * 128 + 128
+    assert conditioned["node_norm"] == conditioned["query_norm"] == conditioned["decoder_norm"] == 2 * 128
+    assert conditioned["total"] == 354_212 + 5 * 128 * 128 + 128 + 3 * 2 * 128 == 437_028
     wide = parameter_breakdown(TofgGat(PAPER_542K))
     assert wide["embed"] == 16 * 256 + 256 + 2 * (256 * 256 + 256) + 256 * 128 + 128 == 168_832
     assert wide["decoder"] == 128 * 256 + 256 + 256 * 256 + 256 + 256 * 36 + 36 == 108_068
     assert wide["total"] == count_parameters(TofgGat(PAPER_542K)) == 541_732
     assert round(wide["total"], -3) == 542_000
     with_types = count_parameters(TofgGat(TofgGatConfig(edge_types=True)))
-    assert with_types - default["total"] == 4 * len(EdgeType) * 128
+    assert with_types - conditioned["total"] == 4 * len(EdgeType) * 128
 
 
 def test_every_parameter_receives_a_gradient(samples):
@@ -118,8 +124,8 @@ def test_a_batch_equals_its_samples_run_alone(samples):
     assert torch.equal(model(as_dtype(collate([samples[0], other])))[0], together[0])
 
 
-@pytest.mark.parametrize("edge_types", [False, True])
-def test_optimised_graph_layer_equals_the_direct_formula(samples, edge_types):
+@pytest.mark.parametrize("edge_types, aggregation", [(False, "sum"), (True, "sum"), (False, "mean")])
+def test_optimised_graph_layer_equals_the_direct_formula(samples, edge_types, aggregation):
     """Whole model, one state dict, four ways: outputs and every parameter's gradient agree."""
     batch = as_dtype(collate(samples[:2]))
     results = {}
@@ -128,7 +134,7 @@ def test_optimised_graph_layer_equals_the_direct_formula(samples, edge_types):
                 "torch, recomputed": {"edge_kernel": "torch", "edge_chunk": 5000},
                 "fused": {"edge_kernel": "fused"}}
     for key, overrides in variants.items():
-        model = tiny_model(edge_types=edge_types, **overrides)
+        model = tiny_model(edge_types=edge_types, aggregation=aggregation, **overrides)
         pred = model(batch)
         imitation_loss(pred, batch.target).backward()
         results[key] = pred, {n: p.grad for n, p in model.named_parameters()}
@@ -155,6 +161,41 @@ def test_graph_layer_by_hand():
         ln = 1 / math.sqrt(1 + 1e-5)
         expected = torch.tensor([[1.0, 4.0], [2.0 + 0.5, -1.0 + 3 * ln + 0.5]], dtype=torch.float64)
         torch.testing.assert_close(out, expected, rtol=0, atol=1e-12)
+
+
+def test_mean_aggregation_by_hand():
+    """Node 2 receives two edges (from 0 and 1), node 0 none: the mean halves node 2's summed
+    messages, W2's bias included (once, not twice); a node without in-edges keeps h."""
+    for impl, kernel in (("direct", "torch"), ("optimised", "torch"), ("optimised", "fused")):
+        layers = {}
+        for aggregation in ("sum", "mean"):
+            layer = TofgGraphLayer(2, len(EdgeType), impl=impl, edge_kernel=kernel, aggregation=aggregation).double()
+            with torch.no_grad():
+                layer.w1.weight.copy_(torch.tensor([[1.0, 0, 0, 0], [0, 0, 0, 1.0]]))
+                layer.w1.bias.zero_()
+                layer.w2.weight.copy_(torch.eye(2))
+                layer.w2.bias.fill_(0.5)
+            layers[aggregation] = layer
+        h = torch.tensor([[1.0, 4.0], [2.0, -1.0], [0.0, 3.0]], dtype=torch.float64)
+        edges = torch.tensor([[0, 1], [2, 2]])
+        summed = layers["sum"](h, edges, torch.tensor([0, 0])) - h
+        mean = layers["mean"](h, edges, torch.tensor([0, 0])) - h
+        torch.testing.assert_close(mean, summed / torch.tensor([[1.0], [1.0], [2.0]], dtype=torch.float64),
+                                   rtol=0, atol=1e-12)
+        assert torch.equal(mean[:2], torch.zeros(2, 2, dtype=torch.float64))
+        # z at node 2 from node 0: (0, 4) -> LN (-a, a) -> ReLU (0, a); from node 1: (0, -1) -> (b, 0),
+        # a and b just under 1 by LayerNorm's eps over the variances 4 and 1/4
+        a, b = 1 / math.sqrt(1 + 1e-5 / 4), 1 / math.sqrt(1 + 4e-5)
+        torch.testing.assert_close(mean[2], torch.tensor([b / 2 + 0.5, a / 2 + 0.5], dtype=torch.float64),
+                                   rtol=0, atol=1e-12)
+
+
+def test_zero_message_init_starts_every_graph_layer_as_the_identity(samples):
+    batch = collate(samples[:2])
+    torch.manual_seed(0)
+    model = TofgGat(TofgGatConfig(**TINY, message_init="zero"))
+    embedded = model.embed(batch.x * model.feature_scale)
+    assert torch.equal(model.encode(batch), embedded)
 
 
 def test_recomputing_edge_function_passes_gradcheck():

@@ -1,6 +1,6 @@
 """The vector layers of a nuPlan map GeoPackage, as data.
 
-Layer names and columns follow docs/NUPLAN_FORMAT.md section 2.4 (columns the devkit reads, plus
+Layer names and columns follow docs/NUPLAN_FORMAT.md §2.4 (columns the devkit reads, plus
 those of a DDL reported against a real ``sg-one-north`` map). ``required`` marks the columns the
 devkit cannot do without; those marked ``not_null`` must be INTEGER and NOT NULL in every row,
 because one NULL turns a pandas id column into floats and breaks every lookup.
@@ -129,9 +129,6 @@ LAYERS: tuple[Layer, ...] = (
     Layer("meta", None, _c("key:t value:t")),
 )
 LAYERS_BY_NAME: dict[str, Layer] = {layer.name: layer for layer in LAYERS}
-
-# the layers the devkit needs to exist in every city's gpkg (it opens all four at start)
-ALWAYS_REQUIRED_LAYERS = ("lane_connectors", "meta")
 
 # stop_polygons.stop_polygon_type_fid -> StopLineType (nuplan/common/maps/maps_datatypes.py)
 STOP_LINE_TYPES = {

@@ -1,4 +1,4 @@
-"""The factorised storage form of a sample (TOFG_SPEC.md 8): what repeats across the T frames is kept
+"""The factorised storage form of a sample (docs/TOFG_SPEC.md §8): what repeats across the T frames is kept
 once, what is mostly zero is kept sparse, and ``materialise`` gives back exactly the tensors of
 ``sample.TENSORS``, bit for bit.
 
@@ -30,8 +30,6 @@ from tofg_data.tofg.sample import AGENT_FEATURES, FEATURE, LANE_FEATURES, NODE_F
 STATIC_COLUMNS = [FEATURE[c] for c in ("mid_x", "mid_y", "vec_x", "vec_y", "on_route")]
 OCCUPANT_COLUMNS = [FEATURE[c] for c in ("flow_vx", "flow_vy", "flow_yaw", "flow_yaw_rate", "occupant_is_ego")]
 LIGHT_COLUMNS = slice(FEATURE["tl_red"], FEATURE["tl_none"] + 1)
-FACTORISED = ("static_nodes", "frame_time_s", "lights", "occupied_index", "occupied_values", "static_edge_index",
-              "static_edge_type", "dynamic_edge_index", "dynamic_edge_type")
 _MATERIAL = ("node_features", "edge_index", "edge_type")
 
 # The most bytes the tensors of one materialised sample may take: by default the format's limit on
