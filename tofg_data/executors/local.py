@@ -86,7 +86,11 @@ def _terminate(pool: ProcessPoolExecutor) -> None:
 def starting_processes() -> Iterator[None]:
     """Hold back a SIGTERM (of ``exit_on_sigterm``) while this block starts child processes, and
     take it at the block's end: a child whose start is cut off halfway (the fork server and a
-    manager hand each other addresses) dies with a traceback instead of stopping quietly."""
+    manager hand each other addresses) dies with a traceback instead of stopping quietly. Only the
+    main thread, which takes the signals, holds them back."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
     _DEFERRED["depth"] += 1
     try:
         yield
