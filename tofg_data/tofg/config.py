@@ -5,48 +5,66 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import asdict, dataclass, fields, replace
+import math
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
+
+
+def _bounded(default: object, low: float, high: float, *, low_open: bool = False) -> object:
+    """A field whose valid values are ``[low, high]`` (``(low, high]`` when ``low_open``), kept in
+    the field's metadata, where ``__post_init__`` and the tests read them."""
+    return field(default=default, metadata={"range": (low, high, low_open)})
 
 
 @dataclass(frozen=True)
 class TofgConfig:
-    """Defaults are the spec's (the ``paper`` preset)."""
+    """Defaults are the spec's (the ``paper`` preset).
+
+    A config comes from files other people send (a manifest, a checkpoint, ``--config``), and the
+    sizes of what is built follow from it (nodes per metre of lane, frames, steps), so every
+    number is bounded where it is declared: finite, of its type, in its range. The ranges are far
+    wider than any useful setting and keep a static map of a city within a few times the paper
+    preset's size (a segment of 1e-9 m asked simulate for 173 TiB)."""
 
     # nodes (spec 3)
-    segment_length_m: float = 0.3
-    map_radius_m: float = 50.0
-    default_lane_width_m: float = 3.5  # where no lane polygon covers a segment's midpoint
+    segment_length_m: float = _bounded(0.3, 0.05, 50.0)
+    map_radius_m: float = _bounded(50.0, 0.0, 2000.0, low_open=True)
+    default_lane_width_m: float = _bounded(3.5, 0.0, 50.0, low_open=True)  # where no lane polygon covers a midpoint
     # time (spec 1)
-    history_frames: int = 5  # current frame included
-    history_s: float = 1.5
-    future_steps: int = 12
-    future_step_s: float = 0.5
-    frame_tolerance_s: float = 0.05  # a history time's nearest lidar frame must be this close (20 Hz + jitter)
+    history_frames: int = _bounded(5, 2, 100)  # current frame included
+    history_s: float = _bounded(1.5, 0.0, 60.0, low_open=True)
+    future_steps: int = _bounded(12, 1, 200)
+    future_step_s: float = _bounded(0.5, 0.0, 10.0, low_open=True)
+    # a history time's nearest lidar frame must be this close (20 Hz + jitter); below the history step
+    frame_tolerance_s: float = _bounded(0.05, 0.0, 60.0)
     # occupancy (spec 4)
     occupant_categories: tuple[str, ...] = ("vehicle", "bicycle")
-    overlap_area_m2: float = 1e-6  # positive-area overlap (spec 10.5)
+    overlap_area_m2: float = _bounded(1e-6, 0.0, 1.0)  # positive-area overlap (spec 10.5); below 1
     # edges (spec 6)
-    num_scales: int = 4
+    num_scales: int = _bounded(4, 1, 4)
     lateral_edges: bool = True  # off for the paper-exact ablation
-    lateral_width_factor: float = 1.5
-    interaction_radius_m: float = 100.0
+    lateral_width_factor: float = _bounded(1.5, 0.0, 10.0, low_open=True)
+    interaction_radius_m: float = _bounded(100.0, 0.0, 2000.0, low_open=True)
     # baseline inputs (spec 8) [added]: agents within this radius of the ego at t0 in some history
     # frame; lane graph resampled at a LaneGCN-like resolution
-    agent_radius_m: float = 50.0
-    lane_graph_segment_length_m: float = 2.0
+    agent_radius_m: float = _bounded(50.0, 0.0, 2000.0, low_open=True)
+    lane_graph_segment_length_m: float = _bounded(2.0, 0.1, 100.0)
 
     def __post_init__(self) -> None:
-        positive = ("segment_length_m", "map_radius_m", "default_lane_width_m", "history_s", "future_step_s",
-                    "lateral_width_factor", "interaction_radius_m", "agent_radius_m", "lane_graph_segment_length_m")
-        for name in positive:
-            if not getattr(self, name) > 0:
-                raise ValueError(f"TofgConfig.{name} must be > 0, got {getattr(self, name)!r}")
-        if self.history_frames < 2 or self.future_steps < 1 or not 1 <= self.num_scales <= 4:
-            raise ValueError("TofgConfig needs history_frames >= 2, future_steps >= 1, 1 <= num_scales <= 4")
-        if not 0 <= self.overlap_area_m2 < 1 or not 0 <= self.frame_tolerance_s < self.history_step_s:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if "range" in f.metadata:
+                _check_range(f.name, value, f.type == "int", *f.metadata["range"])
+        if not isinstance(self.lateral_edges, bool):
+            raise ValueError(f"TofgConfig.lateral_edges must be true or false, got {self.lateral_edges!r}")
+        categories = self.occupant_categories
+        if (not isinstance(categories, (tuple, list)) or not categories
+                or not all(isinstance(c, str) and c for c in categories)):
+            raise ValueError(f"TofgConfig.occupant_categories must be a non-empty list of category names, "
+                             f"got {categories!r}")
+        if not self.overlap_area_m2 < 1 or not self.frame_tolerance_s < self.history_step_s:
             raise ValueError("TofgConfig: overlap_area_m2 in [0, 1) m^2, frame_tolerance_s below the history step")
-        object.__setattr__(self, "occupant_categories", tuple(sorted(set(self.occupant_categories))))
+        object.__setattr__(self, "occupant_categories", tuple(sorted(set(categories))))
 
     @property
     def history_step_s(self) -> float:
@@ -58,18 +76,33 @@ class TofgConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> TofgConfig:
-        """The inverse of ``to_dict``; unknown keys are refused, missing keys take the defaults."""
+        """The inverse of ``to_dict``; unknown keys are refused, missing keys take the defaults.
+        ``ValueError`` for anything else than a JSON object of valid fields (it may come from a file
+        someone sent)."""
+        if not isinstance(data, dict):
+            raise ValueError(f"a TOFG config is a JSON object of fields, not a {type(data).__name__}")
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
             raise ValueError(f"unknown TOFG config keys: {', '.join(unknown)}")
-        values = {k: tuple(v) if k == "occupant_categories" else v for k, v in data.items()}
+        values = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
         return cls(**values)
 
     def config_hash(self) -> str:
         """sha256 of the canonical JSON: equal configs, equal hashes, across runs and machines."""
         text = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _check_range(name: str, value: object, integer: bool, low: float, high: float, low_open: bool) -> None:
+    """``ValueError`` naming the field unless ``value`` is a finite number (an int where ``integer``;
+    never a bool) in the field's range."""
+    kind = "an int" if integer else "a number"
+    interval = f"{'(' if low_open else '['}{low:g}, {high:g}]"
+    number = isinstance(value, int) if integer else isinstance(value, (int, float))
+    if (not number or isinstance(value, bool) or not math.isfinite(value)
+            or not (low < value if low_open else low <= value) or not value <= high):
+        raise ValueError(f"TofgConfig.{name} must be {kind} in {interval}, got {value!r}")
 
 
 PRESETS: dict[str, TofgConfig] = {
