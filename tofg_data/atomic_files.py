@@ -3,10 +3,13 @@ across a crash: write a temporary name beside it, fsync, rename, fsync the folde
 
 from __future__ import annotations
 
+import json
+import math
 import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 
 def fsync_path(path: Path) -> None:
@@ -40,3 +43,21 @@ def atomic_output(path: Path) -> Iterator[Path]:
 def write_text_atomic(path: Path, text: str) -> None:
     with atomic_output(path) as tmp:
         tmp.write_text(text, encoding="utf-8")
+
+
+def finite_json(value: object) -> object:
+    """``value`` with every NaN or infinite float as None: JSON has neither (Python would write the
+    literal ``NaN`` that other readers refuse), and None compares equal to itself."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: finite_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [finite_json(v) for v in value]
+    return value
+
+
+def json_text(value: object, **options: Any) -> str:
+    """``json.dumps`` of ``finite_json(value)`` with ``allow_nan=False``: the JSON text every file
+    of this project is written as (``options``: json.dumps's indent, sort_keys, ...)."""
+    return json.dumps(finite_json(value), allow_nan=False, **options)

@@ -4,7 +4,6 @@ a whole split, every sample once, summed over DDP ranks; ``evaluate_checkpoint``
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -14,7 +13,7 @@ from rich.table import Table
 from torch import nn
 from torch.utils.data import DataLoader
 
-from tofg_data.atomic_files import write_text_atomic
+from tofg_data.atomic_files import json_text, write_text_atomic
 from tofg_data.shards.shard_set import DEFAULT_CACHE_MAX_BYTES, ShardSet
 from tofg_model.checkpoint import check_shards, load_checkpoint, model_from_checkpoint
 from tofg_model.data import ShardBatches, make_loader
@@ -102,7 +101,7 @@ def evaluate_checkpoint(checkpoint_path: Path, shards: str | Path, split: str = 
                       "model": checkpoint["model"]["name"], "epoch": checkpoint["progress"]["epoch"],
                       "config_hash": shard_set.manifest.config_hash}
             write_text_atomic(Path(checkpoint_path).parent / f"eval-{split}.json",
-                              json.dumps(record, indent=2, sort_keys=True) + "\n")
+                              json_text(record, indent=2, sort_keys=True) + "\n")
         return result
     finally:
         if own:

@@ -31,7 +31,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from tofg_data.atomic_files import write_text_atomic
+from tofg_data.atomic_files import json_text, write_text_atomic
 from tofg_data.shards.shard_set import ShardSet
 
 # the checkpoints driven in closed loop, in Table IV's order
@@ -127,7 +127,7 @@ def reproduce(out: Path, budget: str = "cpu", results: Path | None = None, worke
         echo(f"== {stage}: {' '.join(argv)}")
         start = time.perf_counter()
         subprocess.run([str(bin_dir / argv[0]), *argv[1:]], check=True)
-        write_text_atomic(marker, json.dumps({"command": argv, "seconds": time.perf_counter() - start}) + "\n")
+        write_text_atomic(marker, json_text({"command": argv, "seconds": time.perf_counter() - start}) + "\n")
     return write_results(out, budget, results)
 
 

@@ -11,7 +11,7 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-from tofg_data.atomic_files import write_text_atomic
+from tofg_data.atomic_files import json_text, write_text_atomic
 from tofg_data.shards.writer import ShardWriter
 from tofg_data.tofg.config import TofgConfig
 from tofg_data.tofg.errors import SampleError
@@ -90,7 +90,7 @@ def run_shard_job(job: ShardJob) -> ShardResult:
     result = ShardResult(job.file, job.split, info.samples, info.bytes, info.sha256, tuple(failures), skipped=False)
     record = record_path(job.out, job.file)
     record.parent.mkdir(parents=True, exist_ok=True)
-    write_text_atomic(record, json.dumps({
+    write_text_atomic(record, json_text({
         "key": job.key, "samples": info.samples, "bytes": info.bytes, "sha256": info.sha256,
         "failures": list(failures)}, sort_keys=True, indent=1) + "\n")
     return result

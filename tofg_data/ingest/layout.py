@@ -26,7 +26,7 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from tofg_data.atomic_files import fsync_path, write_text_atomic
+from tofg_data.atomic_files import fsync_path, json_text, write_text_atomic
 from tofg_data.ingest import scene_schema as S
 
 PART = "part-0.parquet"
@@ -73,7 +73,7 @@ def write_parquet(table: pa.Table, path: Path, schema: S.SceneTable, fingerprint
 
 
 def write_atomic_json(path: Path, data: dict) -> None:
-    write_text_atomic(path, json.dumps(data, indent=1, sort_keys=True) + "\n")
+    write_text_atomic(path, json_text(data, indent=1, sort_keys=True) + "\n")
 
 
 def staging_dir(root: Path, log: str) -> Path:

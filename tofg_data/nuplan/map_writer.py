@@ -7,7 +7,6 @@ writes a GeoPackage laid out like a real nuPlan map (docs/NUPLAN_FORMAT.md secti
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,7 +15,7 @@ import numpy as np
 import pyarrow as pa
 import shapely
 
-from tofg_data.atomic_files import write_text_atomic
+from tofg_data.atomic_files import json_text, write_text_atomic
 from tofg_data.nuplan.geopackage import GpkgTable, write_geopackage
 from tofg_data.nuplan.locations import LOCATIONS, MAPS_JSON_NAME, Location
 from tofg_data.nuplan.map_layers import INT, LAYERS, LAYERS_BY_NAME, REAL, WGS84_SRS_ID, Layer
@@ -94,7 +93,7 @@ def write_maps_root(root: Path, maps: Mapping[str, Mapping[str, LayerData]]) -> 
         folder.mkdir(parents=True, exist_ok=True)
         write_map_gpkg(folder / "map.gpkg", loc, maps.get(loc.map_name, {}))
     listing = {loc.map_name: {"version": loc.map_version, "layers": {}} for loc in LOCATIONS}
-    write_text_atomic(root / MAPS_JSON_NAME, json.dumps(listing, sort_keys=True, indent=2) + "\n")
+    write_text_atomic(root / MAPS_JSON_NAME, json_text(listing, sort_keys=True, indent=2) + "\n")
 
 
 def _meta_table(layer: Layer, location: Location) -> GpkgTable:

@@ -14,7 +14,7 @@ from types import TracebackType
 
 import numpy as np
 
-from tofg_data.atomic_files import atomic_output, write_text_atomic
+from tofg_data.atomic_files import atomic_output, json_text, write_text_atomic
 from tofg_data.shards.format import ShardFormatError
 from tofg_data.shards.manifest import Location, Manifest, ShardEntry, read_manifest, remote_error
 from tofg_data.shards.reader import ShardReader, Transform
@@ -298,7 +298,7 @@ class ShardSet:
         if marker is None:  # a local set opened without a cache folder: nothing is written
             return
         try:
-            write_text_atomic(marker, json.dumps(_marker_fields(key), sort_keys=True))
+            write_text_atomic(marker, json_text(_marker_fields(key), sort_keys=True))
         except OSError:  # a read-only cache only costs re-hashing in the next process
             pass
 

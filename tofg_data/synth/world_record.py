@@ -10,7 +10,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from tofg_data.atomic_files import write_text_atomic
+from tofg_data.atomic_files import json_text, write_text_atomic
 from tofg_data.version import code_version
 
 WORLD_RECORD = "synth.json"
@@ -23,7 +23,7 @@ def write_world_record(root: Path, config: Any) -> Path:
     """Write ``root/synth.json`` for a world made from the dataclass ``config``."""
     record = {"generator": GENERATOR, "code_version": code_version(), "config": asdict(config)}
     path = Path(root) / WORLD_RECORD
-    write_text_atomic(path, json.dumps(record, indent=1, sort_keys=True) + "\n")
+    write_text_atomic(path, json_text(record, indent=1, sort_keys=True) + "\n")
     return path
 
 

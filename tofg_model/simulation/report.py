@@ -5,7 +5,6 @@ standard deviation) and ``simulate.png`` (one scenario on its map)."""
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -13,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tofg_data.atomic_files import write_text_atomic
+from tofg_data.atomic_files import json_text, write_text_atomic
 from tofg_model.simulation.maps import MapStore
 from tofg_model.simulation.picture import draw_scenario
 
@@ -176,7 +175,7 @@ def write_outputs(record: dict, out: Path, maps: MapStore) -> SimulationOutputs:
     out.mkdir(parents=True, exist_ok=True)
     data = {**record, "summary": summary(record)}
     json_path, md_path = out / "simulate.json", out / "simulate.md"
-    write_text_atomic(json_path, json.dumps(data, indent=1, allow_nan=False) + "\n")
+    write_text_atomic(json_path, json_text(data, indent=1) + "\n")
     write_text_atomic(md_path, markdown(record))
     picture = None
     ran = [r for r in record["results"] if "runs" in r]

@@ -5,7 +5,6 @@ same for any number of workers; results are gathered in the scenarios' drawn ord
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -13,6 +12,7 @@ from pathlib import Path
 
 import torch
 
+from tofg_data.atomic_files import finite_json
 from tofg_data.executors import make_executor
 from tofg_data.executors.progress import progress_queue
 from tofg_data.scenes.scene_log import SceneLog
@@ -95,21 +95,9 @@ def run_scenario(job: ScenarioJob) -> dict:
             "ego": {"time_s": rollout.ego.time_s.tolist(), "x": rollout.ego.x.tolist(), "y": rollout.ego.y.tolist(),
                     "yaw": rollout.ego.yaw.tolist()},
         })
-    return json_ready({"scenario": name, "location": row["location"], "log": row["log"],
+    return finite_json({"scenario": name, "location": row["location"], "log": row["log"],
                        "anchor_token": row["anchor_token"], "runs": runs,
                        "expert": {"x": expert.x.tolist(), "y": expert.y.tolist(), "yaw": expert.yaw.tolist()}})
-
-
-def json_ready(value: object) -> object:
-    """``value`` with every NaN or infinite float as None: JSON has neither, and None compares
-    equal to itself (the record of two runs can be compared as it is)."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: json_ready(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [json_ready(v) for v in value]
-    return value
 
 
 def _reporter(progress: object | None, scenario: str, planner_index: int, planners: int,
