@@ -20,11 +20,13 @@ A checkpoint from someone else is untrusted input. ``load_checkpoint`` checks th
 torch.save's archive of stored (uncompressed) entries, every field of the layout above that is
 read (types and ranges), and every weight's name and shape and the optimizer's state against
 the model its config builds, built first on torch's "meta" device, which allocates nothing (at
-most ``MAX_PARAMETERS``). Every failure is a ``CheckpointError`` naming the file.
+most ``MAX_PARAMETERS``), after its depths are bounded (``models/size.py``), so that even the meta
+build is quick. Every failure is a ``CheckpointError`` naming the file.
 """
 
 from __future__ import annotations
 
+import math
 import warnings
 import zipfile
 from pathlib import Path
@@ -35,7 +37,10 @@ from torch import nn
 
 from tofg_data.atomic_files import atomic_output
 from tofg_data.shards.manifest import Manifest
+from tofg_data.tofg.config import TofgConfig
+from tofg_model.budget import SETTING_RANGES
 from tofg_model.models import build_model
+from tofg_model.models.size import check_depths
 
 FORMAT = "tofg-model-checkpoint/1"
 # the most parameters a model may have, whether from a checkpoint or --model-config: 2^27 (512 MiB
@@ -92,6 +97,7 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
         found = checkpoint.get("format") if isinstance(checkpoint, dict) else type(checkpoint).__name__
         raise CheckpointError(f"{path}: not a {FORMAT} checkpoint (format {found!r})")
     _check_layout(checkpoint, _LAYOUT, str(path), "")
+    _check_settings(checkpoint, path)
     for name, value in checkpoint["model"]["state"].items():
         if not isinstance(name, str) or not isinstance(value, torch.Tensor):
             raise CheckpointError(f"{path}: model.state[{name!r}] is not a named tensor")
@@ -134,12 +140,30 @@ def _check_layout(value: dict[str, Any], layout: dict[str, Any], path: str, pref
             raise CheckpointError(f"{path}: {where!r} is {field!r}, not {expected}")
 
 
+def _check_settings(checkpoint: dict[str, Any], path: Path) -> None:
+    """The settings a checkpoint's reader sizes things by are in their ranges: the TOFG config
+    (simulate builds static maps of whole cities by it) and the training settings evaluate reads."""
+    try:
+        TofgConfig.from_dict(checkpoint["data"]["tofg"])
+    except (TypeError, ValueError) as error:
+        raise CheckpointError(f"{path}: data.tofg: {error}") from None
+    for key in _LAYOUT["train_config"]:
+        value, bounds = checkpoint["train_config"][key], SETTING_RANGES[key]
+        if not (math.isfinite(value) and bounds["min"] <= value <= bounds["max"]):
+            raise CheckpointError(f"{path}: train_config.{key} is {value!r}; it must be in "
+                                  f"[{bounds['min']:g}, {bounds['max']:g}]")
+
+
 def data_identity(location: str, manifest: Manifest) -> dict[str, Any]:
     """What a checkpoint records of its shards: where, the manifest's config hash, the TOFG config."""
     tofg = manifest.config.get("tofg")
     if not isinstance(tofg, dict):
         raise IncompatibleShards(f"{location}: the manifest's config has no 'tofg' section "
                                  "(not built by tofg-data build)")
+    try:
+        TofgConfig.from_dict(tofg)
+    except (TypeError, ValueError) as error:
+        raise IncompatibleShards(f"{location}: the manifest's config.tofg: {error}") from None
     return {"location": str(location), "config_hash": manifest.config_hash, "tofg": tofg}
 
 
@@ -170,6 +194,7 @@ def _meta_model(name: str, config: dict[str, Any] | None) -> nn.Module:
     config that is not a dict of valid settings, or a model over ``MAX_PARAMETERS``."""
     if config is not None and not isinstance(config, dict):
         raise ValueError(f"the model config is a {type(config).__name__}, not a JSON object of settings")
+    check_depths(name, config)  # first: even a meta build takes time per block
     with torch.random.fork_rng(devices=[]), torch.device("meta"):
         model = build_model(name, config)
     parameters = sum(p.numel() for p in model.parameters())

@@ -19,7 +19,6 @@ Runs live in ``runs/<model>/seed-<k>``; one that is there already is resumed, a 
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from collections import Counter
@@ -31,7 +30,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from tofg_data.atomic_files import atomic_output, write_text_atomic
+from tofg_data.atomic_files import atomic_output, json_text, write_text_atomic
 from tofg_data.shards.shard_set import DEFAULT_CACHE_MAX_BYTES, ShardSet
 from tofg_data.tofg.factorised import materialiser
 from tofg_data.tofg.sample import decode_provenance
@@ -140,7 +139,7 @@ def compare(shards: str | Path, out: Path, config: CompareConfig = CompareConfig
     out = Path(out)
     cache = {"cache_dir": cache_dir, "cache_max_bytes": cache_max_bytes}
     with ShardSet.open(shards, **cache) as shard_set:
-        split = config.split if config.split in shard_set.splits else "val"
+        split = _evaluated_split(config.split, shard_set.splits, shard_set.location)
         transform = materialiser(shard_set.manifest.config)
         kinds = Counter(decode_provenance(s["provenance"]).get("kind", "")
                         for s in shard_set.samples(split, transform=transform))
@@ -176,6 +175,16 @@ def compare(shards: str | Path, out: Path, config: CompareConfig = CompareConfig
     inference = inference_ms_per_sample(timed, timing, config.timing_rounds)
     report_rows = tuple(ModelRow(**{**r, "inference_ms_per_sample": inference[r["model"]]}) for r in rows)
     return _write_report(out, report_rows, split, dict(sorted(kinds.items())), config)
+
+
+def _evaluated_split(split: str, splits: tuple[str, ...], location: str) -> str:
+    """``split``, or val in place of a test split the shards lack (sets built without one); any
+    other split that is not there is refused, naming those that are."""
+    if split in splits:
+        return split
+    if split == "test" and "val" in splits:
+        return "val"
+    raise ValueError(f"{location} has no split {split!r} to evaluate (splits: {', '.join(splits) or 'none'})")
 
 
 def _errors(result: EvalResult) -> dict[str, float]:
@@ -255,7 +264,7 @@ def _write_report(out: Path, rows: tuple[ModelRow, ...], split: str, kinds: dict
     record = {"split": split, "kinds": kinds, "config": config_record, "rows": [asdict(r) for r in rows],
               "table_i": table_i}
     json_path = out / "compare.json"
-    write_text_atomic(json_path, json.dumps(record, indent=2, sort_keys=True) + "\n")
+    write_text_atomic(json_path, json_text(record, indent=2, sort_keys=True) + "\n")
     return CompareReport(rows, split, kinds, markdown, json_path, _plot(rows, out / "compare.png"),
                          _plot_curves(rows, out / "curves.png"))
 

@@ -41,13 +41,15 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from torch.nn.parallel import DistributedDataParallel
 
-from tofg_data.atomic_files import atomic_output, write_text_atomic
+from tofg_data.atomic_files import atomic_output, json_text, write_text_atomic
 from tofg_data.shards.shard_set import DEFAULT_CACHE_MAX_BYTES, ShardSet
+from tofg_data.tofg.factorised import training_problems
+from tofg_model.budget import SETTING_RANGES
 from tofg_model.checkpoint import (bounded_model, check_shards, data_identity, load_checkpoint, load_weights,
                                    save_checkpoint)
 from tofg_model.data import ShardBatches, make_loader
 from tofg_model.distributed import Dist, start, stop
-from tofg_model.evaluate import EvalResult, evaluate_checkpoint, metrics_table, require_samples, run_evaluation
+from tofg_model.evaluate import EvalResult, evaluate_checkpoint, metrics_table, run_evaluation
 from tofg_model.metrics import METRICS
 from tofg_model.models import MODELS
 from tofg_model.objective import TrainingObjective
@@ -93,13 +95,13 @@ class TrainConfig:
                 raise ValueError(f"training setting {f.name} is {value!r}, not {f.type}")
         if self.model not in MODELS:
             raise ValueError(f"unknown model {self.model!r}; choose one of {', '.join(sorted(MODELS))}")
-        if self.epochs < 1 or self.batch_size < 1 or self.buffer_size < 1 or self.workers < 0:
-            raise ValueError("epochs, batch_size and buffer_size must be >= 1 and workers >= 0")
-        if not self.lr > 0 or not self.heading_weight >= 0:
-            raise ValueError("lr must be > 0 and heading_weight >= 0")
-        if self.schedule not in SCHEDULES or self.warmup_steps < 0 or not self.grad_clip_norm >= 0:
-            raise ValueError(f"schedule must be one of {', '.join(SCHEDULES)}, warmup_steps >= 0 and "
-                             "grad_clip_norm >= 0 (0: no clipping)")
+        for name, bounds in SETTING_RANGES.items():
+            value = getattr(self, name)
+            if not (math.isfinite(value) and bounds["min"] <= value <= bounds["max"]):
+                raise ValueError(f"training setting {name} is {value!r}; it must be in "
+                                 f"[{bounds['min']:g}, {bounds['max']:g}]")
+        if self.schedule not in SCHEDULES:
+            raise ValueError(f"schedule must be one of {', '.join(SCHEDULES)}, got {self.schedule!r}")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-ready values."""
@@ -127,8 +129,9 @@ class TrainingInterrupted(Exception):
     """The run stopped on a signal after saving ``last.pt``; ``--resume`` continues it."""
 
     def __init__(self, path: Path, epoch: int, batches_done: int) -> None:
-        super().__init__(f"interrupted in epoch {epoch + 1} after {batches_done} batches; saved {path}; "
-                         "continue with --resume")
+        # where the run stopped, for a caller that says itself how to continue (compare reruns)
+        self.progress = f"interrupted in epoch {epoch + 1} after {batches_done} batches; saved {path}"
+        super().__init__(f"{self.progress}; continue with --resume")
         self.path, self.epoch, self.batches_done = path, epoch, batches_done
 
 
@@ -200,8 +203,9 @@ def _train(shards: str | Path, out: Path, config: TrainConfig | None, resume: bo
             raise FileExistsError(f"{out} already holds a run ({LAST}): pass --resume to continue it, or choose "
                                   "another --out")
         config = TrainConfig.from_dict(checkpoint["train_config"]) if config is None else config
-        for split in (config.train_split, config.val_split):
-            require_samples(shard_set, split)
+        problems = training_problems(shard_set.manifest, (config.train_split, config.val_split))
+        if problems:  # the checks tofg-data verify makes of the set
+            raise ValueError(f"{shard_set.location}: cannot be trained on: {'; '.join(problems)}")
         run = _Run(out, config, dist, shard_set, checkpoint)
         with _progress_bars(console) as bars:
             for epoch in range(run.progress["epoch"], config.epochs):
@@ -368,14 +372,26 @@ def _progress_bars(console: Console | None) -> Progress:
 
 def _write_metrics(path: Path, records: list[dict[str, Any]]) -> None:
     # rewritten whole and atomically (a few dozen lines): a crash cannot leave half a line
-    write_text_atomic(path, "".join(json.dumps(r, sort_keys=True) + "\n" for r in records))
+    write_text_atomic(path, "".join(json_text(r, sort_keys=True) + "\n" for r in records))
 
 
 def read_metrics(path: Path) -> list[dict[str, Any]]:
-    """The lines of a ``metrics.jsonl`` (none if it is missing)."""
+    """The lines of a ``metrics.jsonl`` (none if it is missing), a number that was not finite (written
+    as null) as NaN again; ``ValueError`` naming the file and line for one that is not a JSON object."""
     if not path.exists():
         return []
-    return [json.loads(line) for line in path.read_text(encoding="utf-8").splitlines() if line.strip()]
+    records = []
+    for number, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            record = json.loads(line)
+        except ValueError as exc:
+            raise ValueError(f"{path}: line {number} is not JSON ({exc})") from None
+        if not isinstance(record, dict):
+            raise ValueError(f"{path}: line {number} is not a JSON object of an epoch's metrics")
+        records.append({k: math.nan if v is None else v for k, v in record.items()})
+    return records
 
 
 def plot_curves(metrics: Path, png: Path) -> bool:

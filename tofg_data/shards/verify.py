@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from tofg_data.shards.format import ShardFormatError
-from tofg_data.shards.manifest import MANIFEST_NAME, Location, ShardEntry, read_manifest
+from tofg_data.shards.manifest import MANIFEST_NAME, Location, Manifest, ShardEntry, read_manifest
 from tofg_data.shards.reader import ShardReader, Transform
 from tofg_data.shards.shard_set import DEFAULT_CACHE_MAX_BYTES, download, local_shard_path, sha256_file
 
@@ -76,20 +76,23 @@ def _check_file(path: Path, entry: ShardEntry, sha256: str, transform: Transform
 
 
 def verify_shards(location: str | Path, *, sample_check: Callable[[Mapping[str, Any]], Transform] | None = None,
+                  set_check: Callable[[Manifest], list[str]] | None = None,
                   max_download_bytes: int = DEFAULT_CACHE_MAX_BYTES) -> VerifyReport:
     """Check the shard set at a local folder or URL: the manifest parses and validates; each
     shard exists (remote ones are downloaded to a temporary folder, one at a time, each of at
     most ``max_download_bytes``), has the manifest's size, sha256 and sample count, has a valid
     header and index, and every sample decodes and passes ``sample_check(manifest config)``
-    (what the reader of the set will run on it, e.g. ``tofg_data.tofg.factorised.materialiser``).
-    A damaged shard is still decoded, so its bad samples are named."""
+    (what the reader of the set will run on it, e.g. ``tofg_data.tofg.factorised.materialiser``);
+    and the manifest passes ``set_check`` (what the reader needs of the whole set, each problem
+    a reason, e.g. ``tofg_data.tofg.factorised.training_problems``). A damaged shard is still
+    decoded, so its bad samples are named."""
     loc = Location.parse(location)
     try:
         manifest = read_manifest(loc.text if loc.url is not None else loc.root)
     except (ShardFormatError, OSError) as exc:
         reason = exc.reason if isinstance(exc, ShardFormatError) else f"cannot be read ({exc})"
         return VerifyReport(loc.text, 0, 0, (Problem(MANIFEST_NAME, None, reason),))
-    problems: list[Problem] = []
+    problems = [Problem(MANIFEST_NAME, None, reason) for reason in (set_check(manifest) if set_check else ())]
     samples = 0
     transform = None if sample_check is None else sample_check(manifest.config)
     with tempfile.TemporaryDirectory(prefix="tofg-verify-") as tmp:

@@ -260,3 +260,28 @@ def materialiser(config: Mapping[str, Any]) -> Callable[[dict[str, np.ndarray]],
     fixed = {key: tofg[field] for key, field in (("frames", "history_frames"), ("future_steps", "future_steps"))
              if type(tofg.get(field)) is int}
     return functools.partial(materialise, **fixed)
+
+
+def training_problems(manifest: Any, splits: tuple[str, ...] = ("train", "val")) -> list[str]:
+    """What training needs of a shard set's ``manifest`` (a ``shards.manifest.Manifest``) beyond its
+    shards' contents, one reason per thing missing: its config's ``tofg`` section is a valid TOFG
+    config (the one the samples and any checkpoint trained on them are read with), and each of
+    ``splits`` holds samples. ``tofg-data verify`` reports these, and ``tofg-model train`` refuses
+    a set with any, so a set that verify passes can be trained on."""
+    from tofg_data.tofg.config import TofgConfig
+
+    problems = []
+    tofg = manifest.config.get("tofg") if isinstance(manifest.config, dict) else None
+    if not isinstance(tofg, dict):
+        problems.append(f"config.tofg is {type(tofg).__name__ if tofg is not None else 'missing'}, not a JSON "
+                        "object of TOFG config fields (not built by tofg-data build)")
+    else:
+        try:
+            TofgConfig.from_dict(tofg)
+        except (TypeError, ValueError) as exc:
+            problems.append(f"config.tofg: {exc}")
+    for split in splits:
+        if not sum(s.samples for s in manifest.shards if s.split == split):
+            problems.append(f"no samples in a {split!r} split, which training reads (splits: "
+                            f"{', '.join(manifest.splits) or 'none'})")
+    return problems

@@ -24,6 +24,10 @@ class CorrectionConfig:
             raise ValueError("CorrectionConfig.drivable_tolerance_m must be >= 0")
 
 
+# the longest scenario, and so replan interval, simulated: an hour (a log is seldom longer)
+MAX_DURATION_S = 3600.0
+
+
 @dataclass(frozen=True)
 class SimulationConfig:
     """``num`` scenarios of ``duration_s``, drawn from a split with ``seed``; the ego state is
@@ -46,6 +50,10 @@ class SimulationConfig:
     def __post_init__(self) -> None:
         if not isinstance(self.num, int) or self.num < 1 or not isinstance(self.threads, int) or self.threads < 1:
             raise ValueError("SimulationConfig: num and threads must be ints >= 1")
+        for name in ("duration_s", "step_s", "replan_s"):  # the steps of a scenario are counted from them
+            if not 0 < getattr(self, name) <= MAX_DURATION_S:
+                raise ValueError(f"SimulationConfig.{name} is {getattr(self, name)!r}; it must be in "
+                                 f"(0, {MAX_DURATION_S}] s")
         if not self.step_s > 0 or not self.duration_s >= self.step_s or not self.replan_s >= self.step_s:
             raise ValueError("SimulationConfig: need step_s > 0 and duration_s, replan_s >= step_s")
         for name in ("duration_s", "replan_s"):
