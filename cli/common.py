@@ -1,74 +1,151 @@
-"""What both command lines share. Above all their one error boundary: an error the library names
-(a ``ValueError`` such as ``ShardFormatError``, ``NuPlanFormatError`` or ``CheckpointError``, or
-an ``OSError`` such as a missing file or an output path that is a regular file) that a command
-did not handle itself becomes one line, ``error: <file>: <reason>``, and exit code 1; never a
-traceback."""
+"""What both command lines share. Above all their one error boundary: ``ERRORS`` decides, for an
+error a command did not handle itself, its exit code and its one line on stderr,
+``error: <file or flag>: <reason>``; never a traceback. An error of another type is a bug and
+keeps its traceback.
+
+Every numeric flag declares its valid range with both ``min`` and ``max`` (Typer then refuses NaN,
+infinities, huge values and wrong types itself, as a usage error naming the flag, exit code 2);
+tests/test_cli_sweep.py holds every flag to that."""
 
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
+from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import typer
 from rich.console import Console
-from rich.markup import escape
+from rich.text import Text
 from typer.core import TyperGroup
 
 from tofg_data.shards.shard_set import DEFAULT_CACHE_MAX_BYTES
 
-# what the library raises for bad input or a failed file operation; anything else is a bug and
-# keeps its traceback
-NAMED_ERRORS = (ValueError, OSError)
 CACHE_MAX_GB = DEFAULT_CACHE_MAX_BYTES / 1e9
+# --cache-max-gb: from one byte to a petabyte
+CACHE_MAX_GB_RANGE = {"min": 1e-9, "max": 1e6}
+# --seed: what numpy's and torch's seeding accept
+SEED_RANGE = {"min": 0, "max": 2**32 - 1}
+# --workers and other counts of processes or threads: more than any machine runs
+WORKERS_MAX = 1024
 CACHE_DIR_HELP = ("Cache of downloaded shards and of verified markers (default: ~/.cache/tofg/shards/<hash> for a "
                   "remote set; none for a local folder, which is read in place and never written to).")
 CACHE_MAX_HELP = ("Largest size of the cache of downloaded shards, in GB (1e9 bytes): a download that would take "
                   "it past this is refused before it starts, and no download may exceed it.")
+# stderr, never wrapped: a log or a script reads an error as one line
+_errors = Console(stderr=True, soft_wrap=True, highlight=False)
 
 
-def print_error(console: Console, message: object) -> None:
-    """An error line; the message is printed as text (paths and reasons may hold brackets)."""
-    console.print(f"[red]error:[/red] {escape(describe(message))}")
+class OptionError(ValueError):
+    """A flag's value (or a combination of flags) that the command refuses: exit code 2, as Click's
+    own usage errors."""
+
+    def __init__(self, option: str, reason: str) -> None:
+        super().__init__(f"{option}: {reason}")
+        self.option = option
 
 
 def describe(error: object) -> str:
     """An error as one line naming the file: an ``OSError`` of a file as ``<file>: <reason>``
-    (its own text reads ``[Errno 17] File exists: 'x'``)."""
+    (its own text reads ``[Errno 17] File exists: 'x'``); a message of several lines joined."""
     if isinstance(error, OSError) and error.filename is not None and error.strerror:
         names = [str(error.filename)] + ([str(error.filename2)] if error.filename2 is not None else [])
-        return f"{' -> '.join(names)}: {error.strerror}"
-    return str(error)
+        text = f"{' -> '.join(names)}: {error.strerror}"
+    else:
+        text = str(error)
+    return "; ".join(line.strip() for line in text.splitlines() if line.strip())
+
+
+def _stage_failed(error: BaseException) -> str:
+    assert isinstance(error, subprocess.CalledProcessError)
+    return f"stage failed (exit {error.returncode}): {' '.join(map(str, error.cmd))}; rerun to resume"
+
+
+# The one table: the first type an error is an instance of decides its exit code and its line.
+# 2: the input was refused before the work it asked for (a flag's value, or the content of a file
+# named on the command line: shards, checkpoints, configs, scenes, logs; all ValueErrors), or a
+# named file is not there. 1: the work ran and failed on the way (a file operation, a download, a
+# full disk, a stage of reproduce). Commands that report a result with problems (verify, build,
+# ingest) exit 1 themselves; an interrupted run exits 130.
+ERRORS: tuple[tuple[type[BaseException], int, Callable[[BaseException], str]], ...] = (
+    (subprocess.CalledProcessError, 1, _stage_failed),
+    (FileNotFoundError, 2, describe),
+    (ValueError, 2, describe),
+    (OSError, 1, describe),
+)
+
+
+def print_error(message: object) -> None:
+    """One error line on stderr: ``error: <message>`` (the message is text: paths and reasons may
+    hold brackets)."""
+    _errors.print(Text.assemble(("error:", "red"), " ", describe(message)))
+
+
+def fail(error: BaseException) -> typer.Exit:
+    """Print ``error`` by ``ERRORS`` and return the ``typer.Exit`` of its exit code, to raise;
+    ``error`` itself is raised again when no entry matches (a bug keeps its traceback)."""
+    for kind, code, line in ERRORS:
+        if isinstance(error, kind):
+            print_error(line(error))
+            return typer.Exit(code)
+    raise error
 
 
 def json_object(option: str, text: str) -> dict[str, Any]:
-    """The JSON object given to ``option``; ``ValueError`` naming the option otherwise."""
+    """The JSON object given to ``option``; ``OptionError`` naming the option otherwise."""
     try:
         value = json.loads(text)
     except ValueError as exc:
-        raise ValueError(f"{option}: not JSON ({exc})") from None
+        raise OptionError(option, f"not JSON ({exc})") from None
     if not isinstance(value, dict):
-        raise ValueError(f"{option}: {text!r} is not a JSON object of settings, e.g. '{{\"hidden\": 64}}'")
+        raise OptionError(option, f"{text!r} is not a JSON object of settings, e.g. '{{\"hidden\": 64}}'")
     return value
 
 
-def cache_max_bytes(console: Console, gb: float) -> int:
-    """``--cache-max-gb`` in bytes; exit code 2 unless it is > 0."""
-    if not gb > 0:
-        print_error(console, f"--cache-max-gb is {gb}; it must be > 0")
-        raise typer.Exit(2)
+def int_list(option: str, text: str, *, low: int, high: int) -> tuple[int, ...]:
+    """A comma list of ints in ``[low, high]`` given to ``option`` (e.g. ``--seeds 0,1,2``);
+    ``OptionError`` naming the option otherwise."""
+    items = [item.strip() for item in text.split(",")]
+    try:
+        values = tuple(int(item) for item in items)
+    except ValueError:
+        raise OptionError(option, f"{text!r} is not a comma list of integers, e.g. '0,1,2'") from None
+    bad = [v for v in values if not low <= v <= high]
+    if bad:
+        raise OptionError(option, f"{bad[0]} is not in [{low}, {high}]")
+    return values
+
+
+def png_path(option: str, path: Path) -> Path:
+    """The PNG file ``option`` names: refused (``OptionError``) if it is a folder or has no .png
+    suffix, since matplotlib would add one and write another file than the one named."""
+    if path.is_dir() or path.suffix.lower() != ".png":
+        raise OptionError(option, f"{path} is {'a folder' if path.is_dir() else 'not a .png file name'}; "
+                                  "name the picture to write, e.g. out/picture.png")
+    return path
+
+
+def cache_max_bytes(gb: float) -> int:
+    """``--cache-max-gb`` in bytes (its range, ``CACHE_MAX_GB_RANGE``, is checked by Typer)."""
     return int(gb * 1e9)
 
 
-def error_boundary(console: Console) -> type[TyperGroup]:
-    """A Typer group class whose commands' ``NAMED_ERRORS`` are printed to ``console`` as one
-    line, with exit code 1."""
+def error_boundary() -> type[TyperGroup]:
+    """A Typer group class whose commands' errors ``ERRORS`` names end as one line on stderr with
+    that exit code; and whose usage errors are one line too where stderr is not a terminal."""
 
     class ErrorBoundary(TyperGroup):
+        def main(self, *args: Any, **kwargs: Any) -> Any:
+            if not sys.stderr.isatty():  # Click's plain usage errors: one line, not a box wrapped to 80 columns
+                self.rich_markup_mode = None
+            return super().main(*args, **kwargs)
+
         def invoke(self, ctx: typer.Context) -> Any:
             try:
                 return super().invoke(ctx)
-            except NAMED_ERRORS as exc:
-                print_error(console, exc)
-                raise typer.Exit(1) from None
+            except tuple(kind for kind, _, _ in ERRORS) as error:
+                raise fail(error) from None
 
     return ErrorBoundary

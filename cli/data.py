@@ -13,8 +13,8 @@ from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn, T
 from rich.markup import escape
 from rich.table import Table
 
-from cli.common import CACHE_MAX_GB, CACHE_MAX_HELP, cache_max_bytes, error_boundary, print_error
-from tofg_data.nuplan.errors import NuPlanFormatError
+from cli.common import (CACHE_MAX_GB, CACHE_MAX_GB_RANGE, CACHE_MAX_HELP, SEED_RANGE, WORKERS_MAX, OptionError,
+                        cache_max_bytes, error_boundary, png_path)
 from tofg_data.nuplan.locations import LOCATIONS
 
 console = Console()
@@ -24,13 +24,11 @@ app = typer.Typer(
     help="TOFG data pipeline: nuPlan logs -> Parquet scenes -> scenarios -> TOFG shards.",
     no_args_is_help=True,
     add_completion=False,
-    cls=error_boundary(console),
+    cls=error_boundary(),
 )
 LOCATION_NAMES = ", ".join(loc.map_name for loc in LOCATIONS)
-
-
-def _error(message: object) -> None:
-    print_error(console, message)
+# the longest log synth writes or plot and mine read times of, in seconds: a day
+LOG_MAX_S = 86_400
 
 
 def _table(title: str, columns: Sequence[str], text: Collection[str] = ()) -> Table:
@@ -93,9 +91,10 @@ def _print_reports(db_paths: list[Path], maps_root: Path | None) -> None:
 @app.command()
 def synth(
     out: Path = typer.Argument(..., help="Output folder: gets maps/ and nuplan-v1.1/splits/mini/ like a nuPlan download."),
-    logs: int = typer.Option(2, "--logs", min=1, help="Number of logs to write."),
-    duration_s: int = typer.Option(120, "--duration-s", min=30, help="Length of each log in seconds (a log needs 5 scenes)."),
-    seed: int = typer.Option(0, "--seed", help="Seed: the same seed and arguments give identical files."),
+    logs: int = typer.Option(2, "--logs", min=1, max=100_000, help="Number of logs to write."),
+    duration_s: int = typer.Option(120, "--duration-s", min=30, max=LOG_MAX_S,
+                                   help="Length of each log in seconds (a log needs 5 scenes)."),
+    seed: int = typer.Option(0, "--seed", **SEED_RANGE, help="Seed: the same seed and arguments give identical files."),
     location: list[str] = typer.Option(
         ["us-nv-las-vegas-strip"], "--location",
         help=f"Location of the logs; repeat to round-robin over several. One of: {LOCATION_NAMES}. "
@@ -103,7 +102,7 @@ def synth(
     density: str = typer.Option("default", "--density", help="Traffic density: sparse, default or busy."),
     noise: bool = typer.Option(True, "--noise/--no-noise",
                                help="Perception-like noise on boxes and tracker breaks (off for exact tests)."),
-    workers: int = typer.Option(1, "--workers", min=1, help="Logs simulated in parallel processes."),
+    workers: int = typer.Option(1, "--workers", min=1, max=WORKERS_MAX, help="Logs simulated in parallel processes."),
     report: bool = typer.Option(False, "--report", help="Print per-log statistics at the end."),
     plot: bool = typer.Option(False, "--plot", help="Write OUT/plots/<log>.png: the middle frame of each log on its map."),
 ) -> None:
@@ -118,12 +117,8 @@ def synth(
     """
     from tofg_data.synth.generate import LOGS_DIR, MAPS_DIR, SynthConfig, generate
 
-    try:
-        config = SynthConfig(logs=logs, duration_s=duration_s, seed=seed, locations=tuple(location),
-                             density=density, noise=noise)
-    except ValueError as exc:
-        _error(exc)
-        raise typer.Exit(2) from None
+    config = SynthConfig(logs=logs, duration_s=duration_s, seed=seed, locations=tuple(location), density=density,
+                         noise=noise)
     t0 = time.perf_counter()
     with _LogBars("synth", logs, "maps of 4 cities") as bars:
         stats = generate(out, config, workers=workers, on_log_done=lambda s: bars.finish(s.log_name, s.log_name),
@@ -151,30 +146,28 @@ def plot_cmd(
     db: Path = typer.Argument(..., help="A nuPlan log DB (.db), real or synthetic."),
     maps: Path = typer.Option(..., "--maps", help="Maps root (holds nuplan-maps-v1.0.json)."),
     out: Path = typer.Option(Path("frame.png"), "--out", help="PNG to write."),
-    at_s: float | None = typer.Option(None, "--at-s", help="Seconds into the log (default: the middle)."),
-    radius_m: float = typer.Option(80.0, "--radius-m", help="Half width of the view around the ego."),
+    at_s: float | None = typer.Option(None, "--at-s", min=0, max=LOG_MAX_S,
+                                      help="Seconds into the log (default: the middle)."),
+    radius_m: float = typer.Option(80.0, "--radius-m", min=1, max=10_000, help="Half width of the view around the ego."),
 ) -> None:
     """Draw one frame of a log on its map (PNG).
 
     Lanes, lights, crosswalks, every box, the ego's path."""
     from tofg_data.plots.log_frame import plot_log_frame
 
-    try:
-        png = plot_log_frame(db, maps, out, at_s=at_s, radius_m=radius_m)
-    except NuPlanFormatError as exc:
-        _error(exc)
-        raise typer.Exit(1) from None
+    png = plot_log_frame(db, maps, png_path("--out", out), at_s=at_s, radius_m=radius_m)
     console.print(f"picture: {png}")
 
 
 def _tofg_config(preset_name: str, config_file: Path | None):
     from tofg_data.tofg.config import load_config, preset
 
+    if config_file:
+        return load_config(config_file)
     try:
-        return load_config(config_file) if config_file else preset(preset_name)
+        return preset(preset_name)
     except ValueError as exc:
-        _error(exc)
-        raise typer.Exit(2) from None
+        raise OptionError("--preset", str(exc)) from None
 
 
 @app.command()
@@ -196,18 +189,19 @@ def render(
     import polars as pl
 
     from tofg_data.plots.tofg_sample import parse_edge_types, plot_sample
-    from tofg_data.tofg.errors import SampleError
     from tofg_data.tofg.scenario_samples import ScenarioSampler, select_scenario
 
+    png_path("--out", out)
     config = _tofg_config(preset_name, config_file)
     try:
         edge_types = parse_edge_types(edges)
         row = select_scenario(pl.read_parquet(scenarios), scenario)
         sample = ScenarioSampler(scenes, config).build(row)
-    except (OSError, ValueError, KeyError, SampleError, pl.exceptions.PolarsError) as exc:
-        _error(exc.args[0] if isinstance(exc, KeyError) else exc)
-        raise typer.Exit(1) from None
-    png = plot_sample(sample, out, edge_types, radius_m=config.map_radius_m)
+    except KeyError as exc:  # no such row or token in the table
+        raise ValueError(exc.args[0]) from None
+    except pl.exceptions.PolarsError as exc:  # not a scenario table
+        raise ValueError(f"{scenarios}: {exc}") from None
+    png = plot_sample(sample, out, edge_types, radius_m=config.map_radius_m)  # out checked before the build
     frames = sample["agent_history"].shape[1]
     console.print(f"{row['log']} @ {row['anchor_token']} ({row.get('kind', '')}): "
                   f"{len(sample['node_features']) // frames} nodes x {frames} frames, {len(sample['edge_type'])} edges, "
@@ -220,7 +214,8 @@ def ingest(
     inputs: list[Path] = typer.Argument(..., help="Log DBs (.db) or folders searched recursively for them."),
     maps: Path = typer.Option(..., "--maps", help="Maps root (holds nuplan-maps-v1.0.json)."),
     out: Path = typer.Option(..., "--out", help="Scenes folder: <table>/location=<map>/log=<log>/part-0.parquet."),
-    workers: int = typer.Option(1, "--workers", min=1, help="Logs ingested in parallel (local processes or Ray CPUs)."),
+    workers: int = typer.Option(1, "--workers", min=1, max=WORKERS_MAX,
+                                help="Logs ingested in parallel (local processes or Ray CPUs)."),
     executor: str = typer.Option("local", "--executor", help="local (process pool) or ray (one task per log)."),
     address: str | None = typer.Option(None, "--address", help="Ray cluster address (e.g. auto); none starts a local Ray."),
     force: bool = typer.Option(False, "--force", help="Redo logs already ingested from the same content."),
@@ -239,14 +234,9 @@ def ingest(
     from tofg_data.ingest.run import IngestConfig, find_logs
     from tofg_data.ingest.run import ingest as run_ingest
 
-    try:
-        n_logs = len(find_logs(inputs))
-    except (FileNotFoundError, ValueError) as exc:
-        _error(exc)
-        raise typer.Exit(2) from None
+    n_logs = len(find_logs(inputs))
     if executor not in ("local", "ray"):
-        _error(f"--executor must be local or ray, got {executor!r}")
-        raise typer.Exit(2)
+        raise OptionError("--executor", f"must be local or ray, got {executor!r}")
     config = IngestConfig(workers=workers, executor=executor, address=address, force=force, keep_going=keep_going)
     with _LogBars("ingest", n_logs) as bars:
 
@@ -276,16 +266,18 @@ def mine(
     kind: str = typer.Option("lane-change", "--kind", help="lane-change (mined from geometry), random, or tag:<type>."),
     out: Path = typer.Option(Path("scenarios.parquet"), "--out", help="Scenario table to write (Parquet)."),
     actors: str = typer.Option("ego", "--actors", help="lane-change: ego, or all (every tracked vehicle)."),
-    anchor_offset_s: float = typer.Option(-1.0, "--anchor-offset-s",
+    anchor_offset_s: float = typer.Option(-1.0, "--anchor-offset-s", min=-60, max=60,
                                           help="lane-change: anchor time relative to the crossing."),
-    anchors_per_change: int = typer.Option(1, "--anchors-per-change",
+    anchors_per_change: int = typer.Option(1, "--anchors-per-change", min=1, max=1000,
                                            help="lane-change: anchors per change, going back from the first "
                                                 "by --anchor-spacing-s (the paper's data: see the README)."),
-    anchor_spacing_s: float = typer.Option(0.5, "--anchor-spacing-s",
+    anchor_spacing_s: float = typer.Option(0.5, "--anchor-spacing-s", min=0.05, max=60,
                                            help="lane-change: time between the anchors of one change."),
-    spacing_s: float = typer.Option(1.0, "--spacing-s", help="random: minimum spacing of anchors in a log."),
-    count: int | None = typer.Option(None, "--count", help="random: how many anchors in all (default: every one)."),
-    seed: int = typer.Option(0, "--seed", help="random: seed."),
+    spacing_s: float = typer.Option(1.0, "--spacing-s", min=0.05, max=LOG_MAX_S,
+                                    help="random: minimum spacing of anchors in a log."),
+    count: int | None = typer.Option(None, "--count", min=1, max=10**9,
+                                     help="random: how many anchors in all (default: every one)."),
+    seed: int = typer.Option(0, "--seed", **SEED_RANGE, help="random: seed."),
 ) -> None:
     """Find scenario anchors whose history and future lie inside their log.
 
@@ -299,14 +291,10 @@ def mine(
     from tofg_data.mining.mine import MineConfig, write_scenarios
     from tofg_data.mining.mine import mine as run_mine
 
-    try:
-        config = MineConfig(kind=kind, actors=actors, anchor_offset_s=anchor_offset_s,
-                            anchors_per_change=anchors_per_change, anchor_spacing_s=anchor_spacing_s,
-                            spacing_s=spacing_s, count=count, seed=seed)
-        result = run_mine(scenes, config)
-    except (ValueError, FileNotFoundError) as exc:
-        _error(exc)
-        raise typer.Exit(2) from None
+    config = MineConfig(kind=kind, actors=actors, anchor_offset_s=anchor_offset_s,
+                        anchors_per_change=anchors_per_change, anchor_spacing_s=anchor_spacing_s,
+                        spacing_s=spacing_s, count=count, seed=seed)
+    result = run_mine(scenes, config)
     write_scenarios(result.scenarios, out)
     table = _table(f"{result.scenarios.height} scenarios -> {out}", ("location", "kind", "scenarios"),
                    text=("location", "kind"))
@@ -324,7 +312,7 @@ def mine(
 def split(
     scenarios: Path = typer.Argument(..., help="Scenario table from tofg-data mine (Parquet)."),
     ratios: str = typer.Option("0.7,0.15,0.15", "--ratios", help="train,val,test shares, summing to 1."),
-    seed: int = typer.Option(0, "--seed", help="Seed of the hash-based assignment."),
+    seed: int = typer.Option(0, "--seed", **SEED_RANGE, help="Seed of the hash-based assignment."),
     group_by: str = typer.Option("log", "--group-by",
                                  help="log (leak-free, default) or scenario (the paper's random split)."),
     previous: Path | None = typer.Option(None, "--previous",
@@ -340,10 +328,9 @@ def split(
     try:
         shares = tuple(float(r) for r in ratios.split(","))
         config = SplitConfig(ratios=shares, seed=seed, group_by=group_by)
-        report = split_file(scenarios, out or scenarios, config, previous)
-    except (ValueError, FileNotFoundError) as exc:
-        _error(exc)
-        raise typer.Exit(2) from None
+    except ValueError as exc:  # not numbers, or not three shares of 1
+        raise OptionError("--ratios", f"{ratios!r}: {exc}") from None
+    report = split_file(scenarios, out or scenarios, config, previous)
     unit = "logs" if group_by == "log" else "scenarios"
     table = _table(f"{report.scenarios} scenarios in {report.groups} {unit} -> {out or scenarios}",
                    ("split", "target", unit, "scenarios", f"share of {unit}", "share of scenarios"), text=("split",))
@@ -373,17 +360,8 @@ def stats(
     for p in dbs:
         paths += sorted(p.glob("*.db")) if p.is_dir() else [p]
     if not paths:
-        console.print("[red]error:[/red] no .db files given")
-        raise typer.Exit(2)
-    try:
-        _print_reports(paths, maps)
-    except NuPlanFormatError as exc:
-        _error(exc)
-        raise typer.Exit(1) from None
-
-
-if __name__ == "__main__":
-    app()
+        raise OptionError("DBS", f"no .db files in {', '.join(map(str, dbs))}")
+    _print_reports(paths, maps)
 
 
 @app.command()
@@ -394,11 +372,11 @@ def build(
     preset_name: str = typer.Option("paper", "--preset", help="TOFG config preset: paper or fast."),
     config_file: Path | None = typer.Option(None, "--config", help="JSON file of TOFG config fields (overrides --preset)."),
     splits: str = typer.Option("train,val,test", "--splits", help="Splits to build, comma-separated."),
-    shard_size_mb: float = typer.Option(64.0, "--shard-size-mb", help="Target size of one shard."),
+    shard_size_mb: float = typer.Option(64.0, "--shard-size-mb", min=0.001, max=100_000, help="Target size of one shard."),
     storage: str = typer.Option("factorised", "--storage",
                                 help="factorised (static map part once, sparse occupancy; smaller) or materialised; "
                                      "readers yield the same tensors."),
-    workers: int = typer.Option(1, "--workers", min=1, help="Worker processes (or Ray tasks at once)."),
+    workers: int = typer.Option(1, "--workers", min=1, max=WORKERS_MAX, help="Worker processes (or Ray tasks at once)."),
     executor: str = typer.Option("local", "--executor", help="local (process pool) or ray."),
     address: str | None = typer.Option(None, "--address", help="Ray cluster address (default: a local Ray)."),
 ) -> None:
@@ -411,13 +389,9 @@ def build(
     from tofg_data.build.run import BuildConfig, build_shards
 
     config = _tofg_config(preset_name, config_file)
-    try:
-        build_config = BuildConfig(tofg=config, splits=tuple(s.strip() for s in splits.split(",") if s.strip()),
-                                   shard_size_mb=shard_size_mb, storage=storage, workers=workers, executor=executor,
-                                   address=address)
-    except ValueError as exc:
-        _error(exc)
-        raise typer.Exit(2) from None
+    build_config = BuildConfig(tofg=config, splits=tuple(s.strip() for s in splits.split(",") if s.strip()),
+                               shard_size_mb=shard_size_mb, storage=storage, workers=workers, executor=executor,
+                               address=address)
     progress = Progress(TextColumn("[bold]build[/bold]"), BarColumn(), TaskProgressColumn(), TimeElapsedColumn(),
                         TextColumn("{task.description}"), console=console)
     with progress:
@@ -429,13 +403,8 @@ def build(
         def step(unit: str, done: int, total: int, stage: str) -> None:
             progress.update(task, description=f"{unit}: {done}/{total} samples")
 
-        try:
-            summary = build_shards(scenes, scenarios, out, build_config, on_shard_done=shard_done, on_progress=step,
-                                   on_plan=lambda shards: progress.update(task, total=shards, description="shards"))
-        except (ValueError, FileNotFoundError) as exc:
-            progress.stop()
-            _error(exc)
-            raise typer.Exit(2) from None
+        summary = build_shards(scenes, scenarios, out, build_config, on_shard_done=shard_done, on_progress=step,
+                               on_plan=lambda shards: progress.update(task, total=shards, description="shards"))
     table = _table(f"shards -> {out} ({summary.samples_per_shard} samples per shard, {summary.seconds:.1f} s)",
                    ("split", "shards", "built", "skipped", "samples", "failed", "MB", "KB/sample"), text=("split",))
     for split in build_config.splits:
@@ -458,26 +427,22 @@ def build(
 @app.command()
 def verify(
     shards: str = typer.Argument(..., help="Shard set: a folder or an fsspec URL (http://..., s3://...)."),
-    cache_max_gb: float = typer.Option(CACHE_MAX_GB, "--cache-max-gb",
+    cache_max_gb: float = typer.Option(CACHE_MAX_GB, "--cache-max-gb", **CACHE_MAX_GB_RANGE,
                                        help="Largest shard downloaded (one at a time, to a temporary folder), in GB."),
 ) -> None:
     """Check a shard set: manifest, checksums, and every sample as training reads it.
 
     The manifest, every shard's size, sha256 and structure, and that every
     sample decodes and holds a TOFG sample that training can use as it is (shapes, index ranges,
-    finite values, size once materialised: at most $TOFG_MAX_SAMPLE_MB MiB, default 256). Names
+    finite values, size once materialised: at most $TOFG_MAX_SAMPLE_MB MiB, default 256), and that
+    its config and splits are what training reads (a valid TOFG config; train and val samples). Names
     each shard (and sample) that is wrong; exit code 1 if any. A set that verify passes can be
     trained on."""
-    from tofg_data.shards.format import ShardFormatError
     from tofg_data.shards.verify import verify_shards
-    from tofg_data.tofg.factorised import materialiser
+    from tofg_data.tofg.factorised import materialiser, training_problems
 
-    max_bytes = cache_max_bytes(console, cache_max_gb)
-    try:
-        report = verify_shards(shards, sample_check=materialiser, max_download_bytes=max_bytes)
-    except (ShardFormatError, OSError, ValueError) as exc:
-        _error(exc)
-        raise typer.Exit(1) from None
+    report = verify_shards(shards, sample_check=materialiser, set_check=training_problems,
+                           max_download_bytes=cache_max_bytes(cache_max_gb))
     console.print(escape(str(report)))
     if not report.ok:
         raise typer.Exit(1)
@@ -486,8 +451,9 @@ def verify(
 @app.command("inspect")
 def inspect_cmd(
     shards: str = typer.Argument(..., help="Shard set: a folder or an fsspec URL."),
-    max_samples: int = typer.Option(2000, "--max-samples", min=1, help="Samples decoded per split for the statistics."),
-    cache_max_gb: float = typer.Option(CACHE_MAX_GB, "--cache-max-gb", help=CACHE_MAX_HELP),
+    max_samples: int = typer.Option(2000, "--max-samples", min=1, max=10**9,
+                                    help="Samples decoded per split for the statistics."),
+    cache_max_gb: float = typer.Option(CACHE_MAX_GB, "--cache-max-gb", **CACHE_MAX_GB_RANGE, help=CACHE_MAX_HELP),
 ) -> None:
     """What a shard set holds: samples, nodes, edges, bytes, config and sources.
 
@@ -495,14 +461,8 @@ def inspect_cmd(
     sample, the config and the sources it was built from. A local folder is read in place
     (nothing is written); a remote set is cached under ~/.cache/tofg/shards."""
     from tofg_data.build.inspection import inspect_shards
-    from tofg_data.shards.format import ShardFormatError
 
-    max_bytes = cache_max_bytes(console, cache_max_gb)
-    try:
-        report = inspect_shards(shards, max_samples=max_samples, cache_max_bytes=max_bytes)
-    except (ShardFormatError, OSError, ValueError) as exc:
-        _error(exc)
-        raise typer.Exit(1) from None
+    report = inspect_shards(shards, max_samples=max_samples, cache_max_bytes=cache_max_bytes(cache_max_gb))
     m = report.manifest
     table = _table(report.location, ("split", "shards", "samples", "failed", "KB/sample", "kinds (scanned)",
                                      "nodes/frame mean|med|max", "edges mean|med|max"),
@@ -527,8 +487,9 @@ def card(
     scenes: Path = typer.Option(None, "--scenes", help="The scenes folder the shards were built from: adds hours "
                                 "of driving, locations and, for a synthetic world, its generator, version and seed."),
     name: str = typer.Option(None, "--name", help="The card's title (default: from the folder's name)."),
-    max_samples: int = typer.Option(2000, "--max-samples", min=1, help="Samples decoded per split for the statistics."),
-    cache_max_gb: float = typer.Option(CACHE_MAX_GB, "--cache-max-gb", help=CACHE_MAX_HELP),
+    max_samples: int = typer.Option(2000, "--max-samples", min=1, max=10**9,
+                                    help="Samples decoded per split for the statistics."),
+    cache_max_gb: float = typer.Option(CACHE_MAX_GB, "--cache-max-gb", **CACHE_MAX_GB_RANGE, help=CACHE_MAX_HELP),
 ) -> None:
     """Write a shard set's dataset card (Hugging Face layout).
 
@@ -538,8 +499,11 @@ def card(
     from tofg_data.build.card import dataset_card, write_card
 
     if out is None and "://" in shards:
-        _error("--out is required for a shard set at a URL")
-        raise typer.Exit(2)
+        raise OptionError("--out", "required for a shard set at a URL")
     text = dataset_card(shards, scenes, name=name, max_samples=max_samples,
-                        cache_max_bytes=cache_max_bytes(console, cache_max_gb))
+                        cache_max_bytes=cache_max_bytes(cache_max_gb))
     console.print(f"written: {write_card(Path(shards), text, out)}")
+
+
+if __name__ == "__main__":  # last: every command above is registered before the app runs
+    app()

@@ -11,8 +11,11 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
-from cli.common import (CACHE_DIR_HELP, CACHE_MAX_GB, CACHE_MAX_HELP, cache_max_bytes, error_boundary, json_object,
-                        print_error)
+from cli.common import (CACHE_DIR_HELP, CACHE_MAX_GB, CACHE_MAX_GB_RANGE, CACHE_MAX_HELP, SEED_RANGE, WORKERS_MAX,
+                        OptionError, cache_max_bytes, error_boundary, int_list, json_object, png_path)
+from tofg_model.budget import SETTING_RANGES as TRAINING
+from tofg_model.budget import Budget, budget as named_budget
+from tofg_model.simulation.config import MAX_DURATION_S
 
 console = Console()
 if not console.is_terminal:  # logs and CI: wide enough that tables and progress lines stay readable
@@ -21,14 +24,17 @@ app = typer.Typer(
     help="TOFG models: stream TOFG shards to train and evaluate TOFG-GAT and the baselines.",
     no_args_is_help=True,
     add_completion=False,
-    cls=error_boundary(console),
+    cls=error_boundary(),
 )
 BUDGET_HELP = ("Training budget: paper (Adam lr 1e-5, batch 3, 60 epochs), cpu (what a 2-core machine finishes; "
                "tofg_model/budget.py) or smoke (tests); explicit flags override its fields.")
 
 
-def _error(message: object) -> None:
-    print_error(console, message)
+def _budget(name: str) -> Budget:
+    try:
+        return named_budget(name)
+    except ValueError as exc:
+        raise OptionError("--budget", str(exc)) from None
 
 
 @app.callback()
@@ -53,22 +59,26 @@ def train(
     model_config: str | None = typer.Option(None, "--model-config",
                                             help="""JSON of model settings over its defaults: '{"hidden": 64}'."""),
     budget: str | None = typer.Option(None, "--budget", help=BUDGET_HELP),
-    epochs: int | None = typer.Option(None, "--epochs", min=1, help="Epochs (default 60, the paper's)."),
-    lr: float | None = typer.Option(None, "--lr", help="Adam learning rate (default 1e-5)."),
-    batch_size: int | None = typer.Option(None, "--batch-size", min=1, help="Samples per step and rank (default 3)."),
+    epochs: int | None = typer.Option(None, "--epochs", **TRAINING["epochs"], help="Epochs (default 60, the paper's)."),
+    lr: float | None = typer.Option(None, "--lr", **TRAINING["lr"], help="Adam learning rate (default 1e-5)."),
+    batch_size: int | None = typer.Option(None, "--batch-size", **TRAINING["batch_size"],
+                                          help="Samples per step and rank (default 3)."),
     schedule: str | None = typer.Option(None, "--schedule", help="Learning rate: constant (default) or cosine."),
-    warmup_steps: int | None = typer.Option(None, "--warmup-steps", help="Linear warm-up steps (default 0)."),
-    grad_clip_norm: float | None = typer.Option(None, "--grad-clip-norm",
+    warmup_steps: int | None = typer.Option(None, "--warmup-steps", **TRAINING["warmup_steps"],
+                                            help="Linear warm-up steps (default 0)."),
+    grad_clip_norm: float | None = typer.Option(None, "--grad-clip-norm", **TRAINING["grad_clip_norm"],
                                                 help="Clip the gradient norm to this (default 0: no clipping)."),
-    seed: int | None = typer.Option(None, "--seed", help="Initial weights and data order (default 0)."),
-    heading_weight: float | None = typer.Option(None, "--heading-weight",
-                                                   help="Weight of the heading term of the loss (default 1)."),
-    workers: int | None = typer.Option(None, "--workers", min=0, help="DataLoader workers per rank (default 2)."),
-    buffer_size: int | None = typer.Option(None, "--buffer-size", min=1, help="Shuffle buffer, samples (default 256)."),
+    seed: int | None = typer.Option(None, "--seed", **TRAINING["seed"], help="Initial weights and data order (default 0)."),
+    heading_weight: float | None = typer.Option(None, "--heading-weight", **TRAINING["heading_weight"],
+                                                help="Weight of the heading term of the loss (default 1)."),
+    workers: int | None = typer.Option(None, "--workers", **TRAINING["workers"],
+                                       help="DataLoader workers per rank (default 2)."),
+    buffer_size: int | None = typer.Option(None, "--buffer-size", **TRAINING["buffer_size"],
+                                           help="Shuffle buffer, samples (default 256)."),
     device: str = typer.Option("auto", "--device", help="auto (CUDA if available), cpu or cuda."),
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last.pt."),
     cache_dir: Path | None = typer.Option(None, "--cache-dir", help=CACHE_DIR_HELP),
-    cache_max_gb: float = typer.Option(CACHE_MAX_GB, "--cache-max-gb", help=CACHE_MAX_HELP),
+    cache_max_gb: float = typer.Option(CACHE_MAX_GB, "--cache-max-gb", **CACHE_MAX_GB_RANGE, help=CACHE_MAX_HELP),
 ) -> None:
     """Train a model on TOFG shards (the paper's protocol by default).
 
@@ -83,28 +93,24 @@ def train(
     than $TOFG_MAX_SAMPLE_MB MiB (default 256) once materialised, and a model of more than 2^27
     parameters, are refused.
     """
-    from tofg_model.budget import budget as named_budget
     from tofg_model.train import TrainingInterrupted, run_config, train as run_training
 
     given: dict[str, Any] = {k: v for k, v in {
         "model": model, "epochs": epochs, "lr": lr, "batch_size": batch_size, "schedule": schedule,
         "warmup_steps": warmup_steps, "grad_clip_norm": grad_clip_norm, "seed": seed,
         "heading_weight": heading_weight, "workers": workers, "buffer_size": buffer_size}.items() if v is not None}
+    if budget is not None:
+        given = {**_budget(budget).settings(), **given}
+    if model_config is not None:
+        given["model_config"] = json_object("--model-config", model_config)
+    config = run_config(out, given, resume)
     try:
-        if budget is not None:
-            given = {**named_budget(budget).settings(), **given}
-        if model_config is not None:
-            given["model_config"] = json_object("--model-config", model_config)
-        config = run_config(out, given, resume)
         run_training(shards, out, config, resume=resume, device=device, cache_dir=cache_dir,
-                     cache_max_bytes=cache_max_bytes(console, cache_max_gb), console=console)
+                     cache_max_bytes=cache_max_bytes(cache_max_gb), console=console)
     except TrainingInterrupted as stopped:
         if os.environ.get("RANK", "0") == "0":  # under torchrun every rank stops; one says so
             console.print(f"[yellow]{escape(str(stopped))}[/yellow]")
         raise typer.Exit(130) from None
-    except (ValueError, OSError) as exc:  # bad settings, shards, checkpoints (all ValueErrors), missing files
-        _error(exc)
-        raise typer.Exit(2) from None
 
 
 @app.command()
@@ -115,12 +121,12 @@ def evaluate(
                                          help="Instead of a checkpoint, a reference predictor: constant-velocity, "
                                               "constant-turn-rate or stationary."),
     split: str = typer.Option("test", "--split", help="Split to evaluate."),
-    batch_size: int | None = typer.Option(None, "--batch-size", min=1,
+    batch_size: int | None = typer.Option(None, "--batch-size", **TRAINING["batch_size"],
                                           help="Samples per batch (default: the training one)."),
-    workers: int = typer.Option(0, "--workers", min=0, help="DataLoader workers."),
+    workers: int = typer.Option(0, "--workers", **TRAINING["workers"], help="DataLoader workers."),
     device: str = typer.Option("auto", "--device", help="auto (CUDA if available), cpu or cuda."),
     cache_dir: Path | None = typer.Option(None, "--cache-dir", help=CACHE_DIR_HELP),
-    cache_max_gb: float = typer.Option(CACHE_MAX_GB, "--cache-max-gb", help=CACHE_MAX_HELP),
+    cache_max_gb: float = typer.Option(CACHE_MAX_GB, "--cache-max-gb", **CACHE_MAX_GB_RANGE, help=CACHE_MAX_HELP),
 ) -> None:
     """Evaluate a checkpoint or a reference predictor on a split.
 
@@ -134,19 +140,14 @@ def evaluate(
     from tofg_model.evaluate import evaluate_checkpoint, evaluate_reference, metrics_table
 
     if (checkpoint is None) == (reference is None):
-        _error("give either --checkpoint or --model (a reference predictor)")
-        raise typer.Exit(2)
-    cache = {"cache_dir": cache_dir, "cache_max_bytes": cache_max_bytes(console, cache_max_gb)}
-    try:
-        if checkpoint is not None:
-            result = evaluate_checkpoint(checkpoint, shards, split, device=device, batch_size=batch_size,
-                                         workers=workers, **cache)
-        else:
-            result = evaluate_reference(reference, shards, split, device=device,
-                                        batch_size=16 if batch_size is None else batch_size, workers=workers, **cache)
-    except (ValueError, OSError) as exc:
-        _error(exc)
-        raise typer.Exit(2) from None
+        raise OptionError("--checkpoint, --model", "give either --checkpoint or --model (a reference predictor)")
+    cache = {"cache_dir": cache_dir, "cache_max_bytes": cache_max_bytes(cache_max_gb)}
+    if checkpoint is not None:
+        result = evaluate_checkpoint(checkpoint, shards, split, device=device, batch_size=batch_size, workers=workers,
+                                     **cache)
+    else:
+        result = evaluate_reference(reference, shards, split, device=device,
+                                    batch_size=16 if batch_size is None else batch_size, workers=workers, **cache)
     console.print(metrics_table(result, f"{checkpoint or reference} on {split}"))
     if checkpoint is not None:
         console.print(f"written: {checkpoint.parent / f'eval-{split}.json'}")
@@ -160,21 +161,24 @@ def compare(
                                help="all (tofg-gat, lanegcn, hivt, mmtransformer, lanegcn-a2a-first), paper (the "
                                     "first four), or a comma list."),
     budget: str = typer.Option("paper", "--budget", help=BUDGET_HELP),
-    epochs: int | None = typer.Option(None, "--epochs", help="Epochs per model (the same budget for all)."),
-    lr: float | None = typer.Option(None, "--lr", help="Adam learning rate."),
-    batch_size: int | None = typer.Option(None, "--batch-size", help="Samples per step."),
+    epochs: int | None = typer.Option(None, "--epochs", **TRAINING["epochs"],
+                                      help="Epochs per model (the same budget for all)."),
+    lr: float | None = typer.Option(None, "--lr", **TRAINING["lr"], help="Adam learning rate."),
+    batch_size: int | None = typer.Option(None, "--batch-size", **TRAINING["batch_size"], help="Samples per step."),
     schedule: str | None = typer.Option(None, "--schedule", help="Learning rate: constant or cosine."),
-    warmup_steps: int | None = typer.Option(None, "--warmup-steps", help="Linear warm-up steps."),
-    grad_clip_norm: float | None = typer.Option(None, "--grad-clip-norm", help="Gradient norm clip (0: none)."),
+    warmup_steps: int | None = typer.Option(None, "--warmup-steps", **TRAINING["warmup_steps"],
+                                            help="Linear warm-up steps."),
+    grad_clip_norm: float | None = typer.Option(None, "--grad-clip-norm", **TRAINING["grad_clip_norm"],
+                                                help="Gradient norm clip (0: none)."),
     seeds: str = typer.Option("0", "--seeds", help="Comma list: every model is trained once per seed; the tables "
                                                     "give the mean and the spread."),
     split: str = typer.Option("test", "--split", help="Split evaluated (val if the shards have no test split)."),
     model_configs: str | None = typer.Option(None, "--model-configs",
                                              help="""JSON of per-model settings: '{"tofg-gat": {"hidden": 64}}'."""),
-    workers: int = typer.Option(0, "--workers", min=0, help="DataLoader workers."),
+    workers: int = typer.Option(0, "--workers", **TRAINING["workers"], help="DataLoader workers."),
     device: str = typer.Option("auto", "--device", help="auto (CUDA if available), cpu or cuda."),
     cache_dir: Path | None = typer.Option(None, "--cache-dir", help=CACHE_DIR_HELP),
-    cache_max_gb: float = typer.Option(CACHE_MAX_GB, "--cache-max-gb", help=CACHE_MAX_HELP),
+    cache_max_gb: float = typer.Option(CACHE_MAX_GB, "--cache-max-gb", **CACHE_MAX_GB_RANGE, help=CACHE_MAX_HELP),
 ) -> None:
     """Train and evaluate every model on the same shards, seeds and budget.
 
@@ -183,25 +187,30 @@ def compare(
     over seeds, parameters, training time per epoch, inference time per sample, measured side by
     side), each model's margin over constant velocity and, on lane-change shards, Table I
     (LaneGCN's two orders); curves.png has every model's validation ADE per epoch."""
-    from tofg_model.budget import budget as named_budget
     from tofg_model.compare import CompareConfig, compare as run_compare, parse_models
     from tofg_model.train import TrainingInterrupted
 
+    overrides = {k: v for k, v in {"epochs": epochs, "lr": lr, "batch_size": batch_size, "schedule": schedule,
+                                   "warmup_steps": warmup_steps, "grad_clip_norm": grad_clip_norm}.items()
+                 if v is not None}
     try:
-        overrides = {k: v for k, v in {"epochs": epochs, "lr": lr, "batch_size": batch_size, "schedule": schedule,
-                                       "warmup_steps": warmup_steps, "grad_clip_norm": grad_clip_norm}.items()
-                     if v is not None}
-        config = CompareConfig(models=parse_models(models), seeds=tuple(int(s) for s in seeds.split(",")),
-                               **{**named_budget(budget).settings(), **overrides}, workers=workers, split=split,
-                               model_configs=json_object("--model-configs", model_configs) if model_configs else {})
+        chosen = parse_models(models)
+    except ValueError as exc:
+        raise OptionError("--models", str(exc)) from None
+    per_model = json_object("--model-configs", model_configs) if model_configs else {}
+    unknown = sorted(set(per_model) - set(chosen))
+    if unknown:  # a typo would otherwise leave the model it meant at its defaults, silently
+        raise OptionError("--model-configs", f"names {', '.join(unknown)}, not among the models compared "
+                                             f"({', '.join(chosen)})")
+    config = CompareConfig(models=chosen, seeds=int_list("--seeds", seeds, low=SEED_RANGE["min"], high=SEED_RANGE["max"]),
+                           **{**_budget(budget).settings(), **overrides}, workers=workers, split=split,
+                           model_configs=per_model)
+    try:
         report = run_compare(shards, out, config, device=device, cache_dir=cache_dir,
-                             cache_max_bytes=cache_max_bytes(console, cache_max_gb), console=console)
+                             cache_max_bytes=cache_max_bytes(cache_max_gb), console=console)
     except TrainingInterrupted as stopped:  # the run in progress saved its last.pt: the same command resumes
-        console.print(f"[yellow]{escape(str(stopped))}[/yellow]; run the same compare again to resume")
+        console.print(f"[yellow]{escape(stopped.progress)}[/yellow]; run the same compare again to resume")
         raise typer.Exit(130) from None
-    except (ValueError, OSError) as exc:
-        _error(exc)
-        raise typer.Exit(2) from None
     console.print(report.markdown.read_text(encoding="utf-8"))
     written = [p for p in (report.markdown, report.json, report.picture, report.curves) if p is not None]
     console.print("written: " + ", ".join(map(str, written)))
@@ -218,9 +227,9 @@ def attention(
     sample: str = typer.Option(..., "--sample", help="Index of the sample in the split, or its anchor token (hex)."),
     out: Path = typer.Option(Path("attention.png"), "--out", help="PNG to write."),
     split: str = typer.Option("test", "--split", help="Split the sample is in."),
-    top: int = typer.Option(10, "--top", min=1, help="Rows of the listing of the most attended nodes."),
+    top: int = typer.Option(10, "--top", min=1, max=100_000, help="Rows of the listing of the most attended nodes."),
     cache_dir: Path | None = typer.Option(None, "--cache-dir", help=CACHE_DIR_HELP),
-    cache_max_gb: float = typer.Option(CACHE_MAX_GB, "--cache-max-gb", help=CACHE_MAX_HELP),
+    cache_max_gb: float = typer.Option(CACHE_MAX_GB, "--cache-max-gb", **CACHE_MAX_GB_RANGE, help=CACHE_MAX_HELP),
 ) -> None:
     """Draw the ego's attention on a sample (the paper's Fig. 5); list the top nodes.
 
@@ -237,12 +246,9 @@ def attention(
     from tofg_model.attention_sample import sample_attention
     from tofg_model.pictures import MISSING
 
-    try:
-        result = sample_attention(checkpoint, shards, split, sample, cache_dir=cache_dir,
-                                  cache_max_bytes=cache_max_bytes(console, cache_max_gb))
-    except (ValueError, OSError) as exc:  # no attention, bad shards or checkpoint, no such sample
-        _error(exc)
-        raise typer.Exit(2) from None
+    png_path("--out", out)
+    result = sample_attention(checkpoint, shards, split, sample, cache_dir=cache_dir,
+                              cache_max_bytes=cache_max_bytes(cache_max_gb))
     prov = result.provenance
     console.print(f"{result.model} on {split} sample {result.index} ({prov.get('log', '')} @ "
                   f"{prov.get('anchor_token', '')})", markup=False)
@@ -278,7 +284,8 @@ def reproduce(
     budget: str = typer.Option("cpu", "--budget", help="paper (the paper's data and protocol; days on a CPU), cpu "
                                                        "(a 2-core machine; see RESULTS.md) or smoke (minutes)."),
     results: Path | None = typer.Option(None, "--results", help="Where RESULTS.md and its pictures go (default --out)."),
-    workers: int = typer.Option(2, "--workers", help="Processes for synth, ingest, build and simulate."),
+    workers: int = typer.Option(2, "--workers", min=1, max=WORKERS_MAX,
+                                help="Processes for synth, ingest, build and simulate."),
 ) -> None:
     """The paper's Tables I, III and IV end to end on a synthetic world.
 
@@ -287,18 +294,9 @@ def reproduce(
     planners in closed loop on random test drives, and write RESULTS.md (tables, margins over
     constant velocity, learning curves, the exact commands and their wall times). A rerun skips
     the stages that finished and resumes the one that did not."""
-    import subprocess
-
     from tofg_model.reproduce import reproduce as run_reproduce
 
-    try:
-        path = run_reproduce(out, budget, results, workers, echo=console.print)
-    except ValueError as exc:
-        _error(exc)
-        raise typer.Exit(2) from None
-    except subprocess.CalledProcessError as exc:
-        _error(f"stage failed (exit {exc.returncode}): {' '.join(map(str, exc.cmd))}; rerun to resume")
-        raise typer.Exit(1) from None
+    path = run_reproduce(out, budget, results, workers, echo=console.print)
     console.print(f"written: {path}")
 
 
@@ -313,16 +311,18 @@ def simulate(
                                       "constant-velocity, idm (or none)."),
     out: Path = typer.Option(Path("simulate_out"), "--out", help="Folder: simulate.md, simulate.json, simulate.png."),
     split: str = typer.Option("test", "--split", help="Split the scenarios are drawn from."),
-    num: int = typer.Option(50, "--num", min=1, help="Scenarios (the paper's 50), drawn with --seed."),
-    duration_s: float = typer.Option(20.0, "--duration-s", help="Seconds simulated per scenario (the paper's 20)."),
-    replan_s: float = typer.Option(0.5, "--replan-s", help="Seconds between replans: 0.5, the plans' own step, "
-                                                           "by default; 0.1 is nuPlan's 10 Hz."),
-    seed: int = typer.Option(0, "--seed", help="Seed of the scenario draw."),
+    num: int = typer.Option(50, "--num", min=1, max=100_000, help="Scenarios (the paper's 50), drawn with --seed."),
+    duration_s: float = typer.Option(20.0, "--duration-s", min=0.1, max=MAX_DURATION_S,
+                                     help="Seconds simulated per scenario (the paper's 20)."),
+    replan_s: float = typer.Option(0.5, "--replan-s", min=0.1, max=MAX_DURATION_S,
+                                   help="Seconds between replans: 0.5, the plans' own step, by default; 0.1 is "
+                                        "nuPlan's 10 Hz."),
+    seed: int = typer.Option(0, "--seed", **SEED_RANGE, help="Seed of the scenario draw."),
     correction: bool = typer.Option(True, "--correction/--no-correction",
                                     help="The auto-correction (shorten an unsafe step along the plan, else stop)."),
-    threads: int = typer.Option(1, "--threads", min=1, help="Torch threads per scenario (fixed, so the numbers "
-                                                            "never depend on --workers)."),
-    workers: int = typer.Option(1, "--workers", min=1, help="Scenarios run in parallel."),
+    threads: int = typer.Option(1, "--threads", min=1, max=WORKERS_MAX,
+                                help="Torch threads per scenario (fixed, so the numbers never depend on --workers)."),
+    workers: int = typer.Option(1, "--workers", min=1, max=WORKERS_MAX, help="Scenarios run in parallel."),
     executor: str = typer.Option("local", "--executor", help="local (process pool) or ray."),
     address: str | None = typer.Option(None, "--address", help="Ray cluster address (default: a local instance)."),
     cache_dir: Path | None = typer.Option(None, "--cache-dir", help="Static TOFG maps cache (default OUT/_static; "
@@ -344,8 +344,7 @@ def simulate(
     references = [] if planners.strip() in ("", "none") else [p.strip() for p in planners.split(",")]
     unknown = [p for p in references if p not in REFERENCE_PLANNERS]
     if unknown:
-        _error(f"--planners: unknown {', '.join(unknown)}; choose from {', '.join(REFERENCE_PLANNERS)}")
-        raise typer.Exit(2)
+        raise OptionError("--planners", f"unknown {', '.join(unknown)}; choose from {', '.join(REFERENCE_PLANNERS)}")
     config = SimulationConfig(num=num, duration_s=duration_s, replan_s=replan_s, seed=seed, threads=threads,
                               correction=CorrectionConfig(enabled=correction))
     specs = tuple(references) + tuple(str(c) for c in checkpoints)

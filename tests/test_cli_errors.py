@@ -80,9 +80,10 @@ def test_values_are_checked_not_replaced(exact_scenes, tmp_path):
     """Cases 6 and 7: mine's count, spacing and tag type; build's scenes folder; evaluate's
     batch size and workers."""
     out = tmp_path / "s.parquet"
-    refused(data_app, ["mine", exact_scenes, "--kind", "random", "--count", "-5", "--out", out], "--count must be >= 1")
+    refused(data_app, ["mine", exact_scenes, "--kind", "random", "--count", "-5", "--out", out],
+            "Invalid value for '--count': Input should be greater than or equal to 1", code=2)
     refused(data_app, ["mine", exact_scenes, "--kind", "random", "--spacing-s", "-1", "--out", out],
-            "--spacing-s must be > 0")
+            "Invalid value for '--spacing-s': Input should be greater than or equal to 0.05", code=2)
     refused(data_app, ["mine", exact_scenes, "--kind", "tag:nosuch", "--out", out],
             "no log has a tag of type 'nosuch'", "types there:")
     assert not out.exists()
@@ -93,4 +94,4 @@ def test_values_are_checked_not_replaced(exact_scenes, tmp_path):
         text = refused(model_app, ["evaluate", "--shards", tmp_path, "--model", "stationary", flag, value], flag,
                        code=2)
         assert "buffer_size" not in text
-    refused(data_app, ["inspect", tmp_path, "--cache-max-gb", "0"], "--cache-max-gb is 0.0; it must be > 0", code=2)
+    refused(data_app, ["inspect", tmp_path, "--cache-max-gb", "0"], "Invalid value for '--cache-max-gb'", code=2)

@@ -175,7 +175,8 @@ def test_cli_names_the_bad_sample_in_one_line(tmp_path):
                       (model_app, ["train", "--shards", str(root), "--out", str(tmp_path / "run"), "--budget",
                                    "smoke", "--workers", "1", "--device", "cpu"])):
         result = CliRunner().invoke(app, args)
-        assert result.exit_code == 1 or (args[0] == "train" and result.exit_code == 2), result.output
+        # verify reports the set's problems (1); the others refuse the set as input (2): cli/common.py, ERRORS
+        assert result.exit_code == (1 if args[0] == "verify" else 2), result.output
         assert "train/shard-00000.tofg: sample 1: tensor 'lights' has shape (4000, 4000)" in result.output
         assert "Traceback" not in result.output
 
