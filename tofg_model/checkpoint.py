@@ -204,6 +204,12 @@ def _meta_model(name: str, config: dict[str, Any] | None) -> nn.Module:
     return model
 
 
+def check_model(name: str, config: dict[str, Any] | None = None) -> None:
+    """``ValueError`` unless ``config`` is a dict of valid settings of model ``name`` within
+    ``MAX_PARAMETERS`` (checked on the meta device: nothing is allocated)."""
+    _meta_model(name, config)
+
+
 def bounded_model(name: str, config: dict[str, Any] | None = None) -> nn.Module:
     """``build_model(name, config)``, refused (``ValueError``) before anything is allocated if the
     config is not a dict or the model would have over ``MAX_PARAMETERS`` parameters."""

@@ -45,8 +45,8 @@ from tofg_data.atomic_files import atomic_output, json_text, write_text_atomic
 from tofg_data.shards.shard_set import DEFAULT_CACHE_MAX_BYTES, ShardSet
 from tofg_data.tofg.factorised import training_problems
 from tofg_model.budget import SETTING_RANGES
-from tofg_model.checkpoint import (bounded_model, check_shards, data_identity, load_checkpoint, load_weights,
-                                   save_checkpoint)
+from tofg_model.checkpoint import (bounded_model, check_model, check_shards, data_identity, load_checkpoint,
+                                   load_weights, save_checkpoint)
 from tofg_model.data import ShardBatches, make_loader
 from tofg_model.distributed import Dist, start, stop
 from tofg_model.evaluate import EvalResult, evaluate_checkpoint, metrics_table, run_evaluation
@@ -100,6 +100,10 @@ class TrainConfig:
             if not (math.isfinite(value) and bounds["min"] <= value <= bounds["max"]):
                 raise ValueError(f"training setting {name} is {value!r}; it must be in "
                                  f"[{bounds['min']:g}, {bounds['max']:g}]")
+        try:  # before any shard is opened: a model config that cannot be built is refused at once
+            check_model(self.model, self.model_config)
+        except ValueError as exc:
+            raise ValueError(f"training setting model_config: {exc}") from None
         if self.schedule not in SCHEDULES:
             raise ValueError(f"schedule must be one of {', '.join(SCHEDULES)}, got {self.schedule!r}")
 

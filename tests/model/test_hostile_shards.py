@@ -264,6 +264,8 @@ def test_every_mutation_works_or_fails_with_one_named_error_in_bounded_memory(tm
             assert verified.ok, mutation
     for args in (["verify", str(root)], ["inspect", str(root)]):  # the commands themselves: no traceback
         peak, result = peak_bytes(lambda: CliRunner().invoke(data_app, args))
-        assert peak < bound and result.exit_code in (0, 1), (mutation, args, result.output)
+        # verify reports problems (1); inspect refuses a set it cannot read (2): cli/common.py, ERRORS
+        assert peak < bound and result.exit_code in ((0, 1) if args[0] == "verify" else (0, 2)), (mutation, args,
+                                                                                                   result.output)
         assert result.exception is None or isinstance(result.exception, SystemExit), (mutation, args, result.output)
         assert args[0] != "verify" or (result.exit_code == 0) == verified.ok

@@ -13,10 +13,10 @@ from typing import Any, ClassVar, TypeVar
 C = TypeVar("C", bound="ModelConfig")
 
 # No model setting is meaningfully larger in magnitude (radii in m, scales, weights, widths and
-# depths); a bigger one is a mistake or an attack on memory, refused before anything is sized by it.
-# Widths within it are bounded further by the parameter count (checkpoint.MAX_PARAMETERS), depths
-# by size.MAX_DEPTH.
-MAX_MAGNITUDE = 1e6
+# depths): 2^30; a bigger one is a mistake or an attack on memory, refused before anything is sized
+# by it. Widths within it are bounded further by the parameter count (checkpoint.MAX_PARAMETERS),
+# depths by size.MAX_DEPTH.
+MAX_MAGNITUDE = float(1 << 30)
 # the most entries of a tuple setting (channels per group, scales, stages)
 MAX_ENTRIES = 64
 
