@@ -15,6 +15,7 @@ from rich.table import Table
 
 from cli.common import (CACHE_MAX_GB, CACHE_MAX_GB_RANGE, CACHE_MAX_HELP, SEED_RANGE, WORKERS_MAX, OptionError,
                         cache_max_bytes, error_boundary, png_path)
+from tofg_data.build import MAX_SHARD_SIZE_MB
 from tofg_data.nuplan.locations import LOCATIONS
 
 console = Console()
@@ -372,7 +373,8 @@ def build(
     preset_name: str = typer.Option("paper", "--preset", help="TOFG config preset: paper or fast."),
     config_file: Path | None = typer.Option(None, "--config", help="JSON file of TOFG config fields (overrides --preset)."),
     splits: str = typer.Option("train,val,test", "--splits", help="Splits to build, comma-separated."),
-    shard_size_mb: float = typer.Option(64.0, "--shard-size-mb", min=0.001, max=100_000, help="Target size of one shard."),
+    shard_size_mb: float = typer.Option(64.0, "--shard-size-mb", min=0.001, max=MAX_SHARD_SIZE_MB,
+                                        help="Target size of one shard."),
     storage: str = typer.Option("factorised", "--storage",
                                 help="factorised (static map part once, sparse occupancy; smaller) or materialised; "
                                      "readers yield the same tensors."),

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -144,3 +145,25 @@ def test_verify_and_inspect_from_the_command_line(built, tmp_path) -> None:
     bad = CliRunner().invoke(app, ["verify", str(copy)])
     assert bad.exit_code == 1 and victim.name in bad.output and "sha256" in bad.output
     assert json.loads((copy / "manifest.json").read_text())["format_version"] == 1
+
+
+def test_nan_in_the_scenes_fails_those_samples_not_the_build(exact_scenes, scenarios, tmp_path) -> None:
+    """Issue 25 case 9: NaN in one log's ego states made the whole build exit 2 with "tensor
+    'target' holds NaN or infinity", naming nothing; now that log's samples are listed in the
+    manifest, named and with the reason, the other log's are built, and the exit code is 1."""
+    scenes = tmp_path / "scenes"
+    shutil.copytree(exact_scenes, scenes)
+    table = pl.read_parquet(scenarios)
+    poisoned = sorted(set(table["log"]))[0]
+    frames = next(scenes.glob(f"frames/location=*/log={poisoned}/part-0.parquet"))
+    pl.read_parquet(frames).with_columns(pl.lit(float("nan")).alias("x")).write_parquet(frames)
+    result = CliRunner().invoke(app, ["build", str(scenes), str(scenarios), "--out", str(tmp_path / "out"),
+                                      "--preset", "fast", "--splits", "train"])
+    assert result.exit_code == 1, result.output
+    manifest = read_manifest(tmp_path / "out")
+    train = table.filter(pl.col("split") == "train")
+    assert {f.log for f in manifest.failures} == {poisoned}
+    assert len(manifest.failures) == (train["log"] == poisoned).sum()
+    assert all("NaN or infinity" in f.reason for f in manifest.failures), manifest.failures
+    assert sum(s.samples for s in manifest.shards) == (train["log"] != poisoned).sum()
+    assert f"not built {poisoned} @ {manifest.failures[0].anchor_token}: " in " ".join(result.output.split())

@@ -17,16 +17,17 @@ from pathlib import Path
 
 import numpy as np
 
+from tofg_data.build import MAX_SHARD_SIZE_MB
 from tofg_data.build.plan import ShardPlan, plan_shards, read_scenarios
-from tofg_data.build.shard_job import BUILD_STATE, STORAGE, ShardJob, ShardResult, run_shard_job
+from tofg_data.build.shard_job import (BUILD_STATE, SAMPLE_ERRORS, STORAGE, ShardJob, ShardResult, run_shard_job,
+                                      stored_sample)
 from tofg_data.executors import make_executor
 from tofg_data.executors.progress import ProgressCallback, progress_queue
 from tofg_data.ingest.layout import read_marker, require_scenes
 from tofg_data.shards.format import ZSTD_DEFAULT_LEVEL, compressor, encode_sample
 from tofg_data.shards.manifest import Failure, Manifest, ShardEntry, config_hash, write_manifest
 from tofg_data.tofg.config import TofgConfig
-from tofg_data.tofg.errors import SampleError
-from tofg_data.tofg.factorised import factorise
+from tofg_data.tofg.factorised import max_sample_bytes
 from tofg_data.tofg.scenario_samples import ScenarioSampler
 from tofg_data.tofg.static_cache import cached_static_map
 from tofg_data.version import code_version
@@ -48,8 +49,9 @@ class BuildConfig:
     def __post_init__(self) -> None:
         if self.storage not in STORAGE:
             raise ValueError(f"storage must be one of {', '.join(STORAGE)}, got {self.storage!r}")
-        if not self.shard_size_mb > 0 or not self.splits:
-            raise ValueError("shard_size_mb must be > 0 and at least one split given")
+        if not 0 < self.shard_size_mb <= MAX_SHARD_SIZE_MB or not self.splits:
+            raise ValueError(f"shard_size_mb must be in (0, {MAX_SHARD_SIZE_MB}] (got {self.shard_size_mb!r}) and at "
+                             "least one split given")
 
 
 @dataclass(frozen=True)
@@ -72,6 +74,7 @@ def build_shards(scenes: Path, scenarios: Path, out: Path, config: BuildConfig =
     t0 = time.perf_counter()
     scenes, out = Path(scenes), Path(out)
     require_scenes(scenes)
+    max_sample_bytes()  # a bad $TOFG_MAX_SAMPLE_MB is refused here, once, not as every sample's failure
     table = read_scenarios(Path(scenarios), config.splits)
     cache_dir = out / BUILD_STATE / "static"
     executor = make_executor(config.executor, config.workers, config.address)
@@ -108,13 +111,13 @@ def samples_per_shard(scenes: Path, rows: list[dict], config: BuildConfig, cache
     of the plan (the same inputs give the same number, whatever the workers)."""
     sampler = ScenarioSampler(scenes, config.tofg, cache_dir=cache_dir)
     cctx = compressor(config.zstd_level)
+    limit = max_sample_bytes()
     sizes = []
     for row in rows:
         try:
-            sample = sampler.build(row)
-        except (SampleError, ValueError, KeyError, OSError):
+            stored = stored_sample(sampler, row, config.storage, limit)
+        except SAMPLE_ERRORS:
             continue  # listed as a failure when its shard is built
-        stored = factorise(sample) if config.storage == "factorised" else sample
         sizes.append(len(cctx.compress(encode_sample(stored))))
     if not sizes:
         return 64

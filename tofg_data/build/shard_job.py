@@ -15,7 +15,7 @@ from tofg_data.atomic_files import json_text, write_text_atomic
 from tofg_data.shards.writer import ShardWriter
 from tofg_data.tofg.config import TofgConfig
 from tofg_data.tofg.errors import SampleError
-from tofg_data.tofg.factorised import factorise
+from tofg_data.tofg.factorised import check_materialised, factorise, max_sample_bytes
 from tofg_data.tofg.scenario_samples import ScenarioSampler
 
 STORAGE = ("factorised", "materialised")
@@ -67,23 +67,40 @@ def finished(job: ShardJob) -> ShardResult | None:
         return None
 
 
+# what building one sample may raise for that sample alone (bad scene data, NaN in a log, a sample
+# over the size limit): the sample is listed in the manifest with its reason, and the build goes on
+SAMPLE_ERRORS = (SampleError, ValueError, KeyError, OSError)
+
+
+def stored_sample(sampler: ScenarioSampler, row: dict, storage: str, max_bytes: int) -> dict:
+    """The sample of scenario ``row`` in the form ``storage`` stores, checked as training will read
+    it (finite values, index ranges, at most ``max_bytes`` materialised), so that a build never
+    writes a sample that verify or train would refuse; one of ``SAMPLE_ERRORS`` otherwise."""
+    sample = sampler.build(row)
+    if storage == "factorised":
+        return factorise(sample, max_bytes)
+    check_materialised(sample, max_bytes)
+    return sample
+
+
 def run_shard_job(job: ShardJob) -> ShardResult:
     """Build the shard's samples in order; a sample that cannot be built is listed, not dropped."""
     done = finished(job)
     if done is not None:
         return done
     sampler = ScenarioSampler(job.scenes, job.tofg, cache_dir=job.cache_dir)
+    limit = max_sample_bytes()
     failures = []
     path = job.out / job.file
     with ShardWriter(path, zstd_level=job.zstd_level) as writer:
         for i, row in enumerate(job.rows):
             try:
-                sample = sampler.build(row)
-            except (SampleError, ValueError, KeyError, OSError) as exc:
+                stored = stored_sample(sampler, row, job.storage, limit)
+            except SAMPLE_ERRORS as exc:
                 failures.append({"log": row["log"], "anchor_token": row["anchor_token"], "split": job.split,
                                  "reason": f"{type(exc).__name__}: {exc}"})
             else:
-                writer.add(factorise(sample) if job.storage == "factorised" else sample)
+                writer.add(stored)
             if job.progress is not None and (i % 8 == 7 or i == len(job.rows) - 1):
                 job.progress.put((job.file, i + 1, len(job.rows), "building"))
     info = writer.close()

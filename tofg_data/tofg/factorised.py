@@ -181,9 +181,10 @@ def is_factorised(stored: dict[str, np.ndarray]) -> bool:
     return "static_nodes" in stored
 
 
-def factorise(sample: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+def factorise(sample: dict[str, np.ndarray], max_bytes: int | None = None) -> dict[str, np.ndarray]:
     """The factorised form; ValueError if the sample is not one the builder makes (static part not
-    repeated in every frame), so nothing that would not round-trip is ever stored."""
+    repeated in every frame), so nothing that would not round-trip is ever stored, or if the
+    sample would not pass ``materialise`` (``max_bytes`` as there)."""
     t = sample["agent_valid"].shape[1]
     x = sample["node_features"]
     n = len(x) // t
@@ -207,7 +208,7 @@ def factorise(sample: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     }
     rest = {k: v for k, v in sample.items() if k not in _MATERIAL}
     stored = {**out, **rest}
-    restored = materialise(stored)
+    restored = materialise(stored, max_bytes)
     if not all(np.array_equal(restored[k], sample[k]) for k in _MATERIAL):
         raise ValueError("sample does not factorise exactly (edges not repeated per frame)")
     return stored
@@ -259,7 +260,8 @@ def materialiser(config: Mapping[str, Any]) -> Callable[[dict[str, np.ndarray]],
     tofg = tofg if isinstance(tofg, dict) else {}
     fixed = {key: tofg[field] for key, field in (("frames", "history_frames"), ("future_steps", "future_steps"))
              if type(tofg.get(field)) is int}
-    return functools.partial(materialise, **fixed)
+    # the limit read once, here: a bad $TOFG_MAX_SAMPLE_MB is one error, not one per sample
+    return functools.partial(materialise, max_bytes=max_sample_bytes(), **fixed)
 
 
 def training_problems(manifest: Any, splits: tuple[str, ...] = ("train", "val")) -> list[str]:
