@@ -12,7 +12,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from cli.common import (CACHE_DIR_HELP, CACHE_MAX_GB, CACHE_MAX_GB_RANGE, CACHE_MAX_HELP, SEED_RANGE, WORKERS_MAX,
-                        OptionError, cache_max_bytes, error_boundary, int_list, json_object, png_path)
+                        OptionError, cache_max_bytes, error_boundary, int_list, json_object, png_path, print_error)
 from tofg_model.budget import SETTING_RANGES as TRAINING
 from tofg_model.budget import Budget, budget as named_budget
 from tofg_model.simulation.config import MAX_DURATION_S
@@ -360,12 +360,17 @@ def simulate(
         record = run_simulate(scenes, scenarios, specs, out, split=split, config=config, workers=workers,
                               executor=executor, address=address, cache_dir=cache_dir, on_progress=on_progress)
     written = write_outputs(record, out, MapStore(scenes, cache_dir or out / "_static"))
+    failed = [r for r in record["results"] if "failed" in r]
     console.print(written.markdown.read_text(encoding="utf-8"))
     console.print("written: " + ", ".join(str(p) for p in (written.markdown, written.json, written.picture) if p))
     if written.picture is None:
         from tofg_model.pictures import MISSING
 
         console.print(f"simulate.png: {MISSING}", markup=False)
+    if len(failed) == len(record["results"]):  # the report holds no run at all: that is a failure
+        print_error(f"{scenarios}: every one of the {len(failed)} scenarios failed, e.g. {failed[0]['scenario']}: "
+                    f"{failed[0]['failed']}")
+        raise typer.Exit(1)
 
 
 @app.command()

@@ -24,8 +24,9 @@ def fsync_path(path: Path) -> None:
 @contextmanager
 def atomic_output(path: Path) -> Iterator[Path]:
     """Yield a temporary path to write ``path``'s content to; on success it is synced and
-    renamed over ``path``; on any error it is removed and ``path`` is left as it was. The
-    folder is created if needed."""
+    renamed over ``path``; on any error it is removed and ``path`` is left as it was (an
+    ``OSError`` that names no file, such as a full disk's, is raised naming ``path``). The folder
+    is created if needed."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
@@ -34,6 +35,11 @@ def atomic_output(path: Path) -> Iterator[Path]:
         yield tmp
         fsync_path(tmp)
         os.replace(tmp, path)
+    except OSError as error:
+        tmp.unlink(missing_ok=True)
+        if error.filename is None and error.errno is not None:  # a full disk says ENOSPC, not which file
+            raise OSError(error.errno, error.strerror, str(path)) from None
+        raise
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise

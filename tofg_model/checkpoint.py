@@ -39,7 +39,7 @@ from tofg_data.atomic_files import atomic_output
 from tofg_data.shards.manifest import Manifest
 from tofg_data.tofg.config import TofgConfig
 from tofg_model.budget import SETTING_RANGES
-from tofg_model.models import build_model
+from tofg_model.models import build_model, edge_kernel
 from tofg_model.models.size import check_depths
 
 FORMAT = "tofg-model-checkpoint/1"
@@ -71,9 +71,13 @@ class IncompatibleShards(ValueError):
 
 
 def save_checkpoint(path: Path, checkpoint: dict[str, Any]) -> None:
-    """Write ``checkpoint`` to ``path`` atomically (a crash leaves the previous file)."""
+    """Write ``checkpoint`` to ``path`` atomically (a crash or a full disk leaves the previous file);
+    a failed write is an ``OSError`` naming ``path``."""
     with atomic_output(Path(path)) as tmp:
-        torch.save({"format": FORMAT, **checkpoint}, tmp)
+        try:
+            torch.save({"format": FORMAT, **checkpoint}, tmp)
+        except RuntimeError as error:  # torch's writer reports a full disk as "file write failed"
+            raise OSError(f"{path}: cannot write the checkpoint ({error})") from None
 
 
 def load_checkpoint(path: Path) -> dict[str, Any]:
@@ -201,6 +205,10 @@ def _meta_model(name: str, config: dict[str, Any] | None) -> nn.Module:
     if parameters > MAX_PARAMETERS:
         raise ValueError(f"model {name!r} with config {config} would have {parameters:,} parameters; at most "
                          f"{MAX_PARAMETERS:,}")
+    # a config may require the compiled edge kernel: say so now, not in a traceback at the first batch
+    if getattr(model.config, "edge_kernel", None) == "fused" and not edge_kernel.available():
+        raise ValueError(f"edge_kernel 'fused' cannot run here: {edge_kernel.unavailable_reason()} ('auto' runs "
+                         "the torch form where the kernel is missing)")
     return model
 
 

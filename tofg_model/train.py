@@ -217,6 +217,10 @@ def _train(shards: str | Path, out: Path, config: TrainConfig | None, resume: bo
                 if dist.any(stops.requested):  # a signal during validation: the epoch's last.pt is written
                     raise TrainingInterrupted(out / LAST, epoch + 1, 0)
         has_test = config.test_split in shard_set.splits and shard_set.__len__(config.test_split) > 0
+    if run.best["epoch"] == 0:  # every epoch's validation loss was NaN or infinite: there is no best.pt
+        raise ValueError(f"{out}: the validation loss was not finite in any of {run.progress['epoch']} epochs "
+                         f"({out / METRICS_FILE}), so no {BEST} was written; the run diverged: try a lower --lr "
+                         "or --heading-weight, or --grad-clip-norm")
 
     if dist.is_main and not plot_curves(out / METRICS_FILE, out / PLOT) and console is not None:
         console.print(f"{PLOT}: {MISSING}", markup=False)  # [plots] is text, not a style

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from tofg_data.atomic_files import write_text_atomic
+from tofg_data.atomic_files import json_text, write_text_atomic
 from tofg_data.build.inspection import InspectReport, SplitStats, inspect_shards
 from tofg_data.ingest.layout import partition, read_marker, require_scenes
 from tofg_data.shards.manifest import FORMAT_NAME, MANIFEST_NAME, Manifest
@@ -88,7 +88,7 @@ def dataset_card(location: str | Path, scenes: Path | None = None, *, name: str 
     manifest = report.manifest
     logs = sorted(manifest.sources.get("logs", {}))
     sources = read_log_sources(scenes, logs) if scenes is not None else {}
-    worlds = {json.dumps(s.synthetic, sort_keys=True) for s in sources.values() if s.synthetic is not None}
+    worlds = {json_text(s.synthetic, sort_keys=True) for s in sources.values() if s.synthetic is not None}
     synthetic = bool(sources) and all(s.synthetic is not None for s in sources.values())
     samples = sum(s.samples for s in report.splits)
     title = name or f"TOFG shards: {Path(str(report.location)).name}"
@@ -136,14 +136,14 @@ def _yaml(value: Any, indent: int = 0) -> list[str]:
             if isinstance(item, (dict, list)):
                 out += [f"{pad}{key}:", *_yaml(item, indent + 2)]
             else:
-                out.append(f"{pad}{key}: {json.dumps(item)}")
+                out.append(f"{pad}{key}: {json_text(item)}")
     else:
         for item in value:
             if isinstance(item, dict):
                 first, *rest = _yaml(item, indent + 2)
                 out += [f"{pad}- {first.lstrip()}", *rest]
             else:
-                out.append(f"{pad}- {json.dumps(item)}")
+                out.append(f"{pad}- {json_text(item)}")
     return out
 
 
@@ -181,7 +181,7 @@ def _provenance(manifest: Manifest, logs: list[str], sources: dict[str, LogSourc
 def _config(manifest: Manifest) -> list[str]:
     return ["## TOFG config", "", f"Hash `{manifest.config_hash}` (sha256 of the canonical JSON below; evaluation "
             "refuses a checkpoint trained on another).", "", "```json",
-            json.dumps(manifest.config, indent=1, sort_keys=True), "```", ""]
+            json_text(manifest.config, indent=1, sort_keys=True), "```", ""]
 
 
 def _contents(report: InspectReport) -> list[str]:

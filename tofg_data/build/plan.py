@@ -5,11 +5,12 @@ shards are already done."""
 from __future__ import annotations
 
 import hashlib
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import polars as pl
+
+from tofg_data.atomic_files import json_text
 
 REQUIRED_COLUMNS = ("log", "location", "anchor_token", "anchor_timestamp_us", "kind", "split")
 SHARD_SUFFIX = ".tofg"
@@ -25,7 +26,7 @@ class ShardPlan:
 
     def key(self, config_hash: str) -> str:
         """What the shard's content depends on: its rows and the build config."""
-        text = json.dumps({"config": config_hash, "rows": list(self.rows)}, sort_keys=True, default=str)
+        text = json_text({"config": config_hash, "rows": list(self.rows)}, sort_keys=True, default=str)
         return hashlib.sha256(text.encode()).hexdigest()
 
 

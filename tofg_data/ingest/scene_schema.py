@@ -4,10 +4,11 @@ key-value metadata, so a reader can refuse files it does not understand."""
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 
 import pyarrow as pa
+
+from tofg_data.atomic_files import json_text
 
 INGEST_FORMAT_VERSION = 1
 # the map tables' own version, in each map's marker: bumping it re-ingests the maps of an existing
@@ -44,7 +45,7 @@ class SceneTable:
 
     def describe(self) -> str:
         """This table's columns as JSON, for the files' key-value metadata."""
-        return json.dumps({"table": self.name, "columns": [
+        return json_text({"table": self.name, "columns": [
             {"name": c.name, "type": str(c.type), "unit": c.unit} for c in self.columns]})
 
 

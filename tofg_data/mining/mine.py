@@ -53,12 +53,17 @@ class MineConfig:
             raise ValueError(f"--kind must be lane-change, random or tag:<type>, got {self.kind!r}")
         if self.actors not in (EGO, "all"):
             raise ValueError(f"--actors must be ego or all, got {self.actors!r}")
-        if self.anchors_per_change < 1 or not self.anchor_spacing_s > 0:
-            raise ValueError("--anchors-per-change must be >= 1 and --anchor-spacing-s > 0")
-        if not self.spacing_s > 0:
-            raise ValueError(f"--spacing-s must be > 0, got {self.spacing_s}")
-        if self.count is not None and self.count < 1:
-            raise ValueError(f"--count must be >= 1, got {self.count}")
+        # the ranges of tofg-data mine's flags: an anchor time is counted in frames of a log, and
+        # anchors_per_change rows are made per change (10^9 was a MemoryError)
+        for name, low, high in (("history_s", 0.1, 60), ("future_s", 0.1, 60), ("anchor_offset_s", -60, 60),
+                                ("anchor_spacing_s", 0.05, 60), ("spacing_s", 0.05, 86_400)):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and low <= value <= high):  # NaN fails too
+                raise ValueError(f"--{name.replace('_', '-')} must be in [{low}, {high}], got {value!r}")
+        for name, value, high in (("anchors-per-change", self.anchors_per_change, 1000),
+                                  ("count", 1 if self.count is None else self.count, 10**9)):
+            if not (isinstance(value, int) and 1 <= value <= high):
+                raise ValueError(f"--{name} must be an int in [1, {high}], got {value!r}")
 
 
 @dataclass
@@ -175,6 +180,8 @@ def mine(scenes: Path, config: MineConfig = MineConfig()) -> MineResult:
     tag_types: set[str] = set()
     for log, location in complete_logs(scenes):
         frames = _read(scenes, "frames", location, log, ["token", "timestamp_us"])
+        if not frames.height:  # a log without lidar frames (ingest keeps it) has no anchor of any kind
+            continue
         if config.kind == LANE_CHANGE:
             m = maps.setdefault(location, SceneMap.read(scenes, location))
             events = _lane_change_scenarios(scenes, log, location, m, config)

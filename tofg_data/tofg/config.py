@@ -9,6 +9,8 @@ import math
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
+from tofg_data.atomic_files import json_text
+
 
 def _bounded(default: object, low: float, high: float, *, low_open: bool = False) -> object:
     """A field whose valid values are ``[low, high]`` (``(low, high]`` when ``low_open``), kept in
@@ -90,7 +92,7 @@ class TofgConfig:
 
     def config_hash(self) -> str:
         """sha256 of the canonical JSON: equal configs, equal hashes, across runs and machines."""
-        text = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+        text = json_text(self.to_dict(), sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()
 
 

@@ -8,6 +8,8 @@ from enum import IntEnum
 
 import numpy as np
 
+from tofg_data.atomic_files import json_text
+
 NODE_FEATURES = (
     "mid_x", "mid_y", "vec_x", "vec_y", "occupied", "flow_vx", "flow_vy", "flow_yaw", "flow_yaw_rate",
     "tl_red", "tl_yellow", "tl_green", "tl_none", "on_route", "occupant_is_ego", "time_s",
@@ -65,7 +67,7 @@ TENSORS: dict[str, tuple[np.dtype, str]] = {
 
 def encode_provenance(**fields: object) -> np.ndarray:
     """Provenance as the UTF-8 bytes of sorted-key JSON (shards hold tensors only)."""
-    return np.frombuffer(json.dumps(fields, sort_keys=True).encode(), dtype=np.uint8).copy()
+    return np.frombuffer(json_text(fields, sort_keys=True).encode(), dtype=np.uint8).copy()
 
 
 def decode_provenance(data: np.ndarray) -> dict:

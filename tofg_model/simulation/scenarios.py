@@ -36,13 +36,15 @@ def draw_scenarios(scenes: Path, scenarios: Path, split: str, config: Simulation
         raise ValueError(f"{scenarios}: no scenarios in split {split!r} "
                          f"(splits: {', '.join(sorted(table['split'].unique().to_list()))})")
     history_us, duration_us = int(tofg.history_s * 1e6), int(config.duration_s * 1e6)
-    spans: dict[str, tuple[int, int]] = {}
+    spans: dict[str, tuple[int, int] | None] = {}
     taken: dict[str, list[int]] = {}
     chosen = []
     for i in np.random.default_rng(config.seed).permutation(len(rows)):
         row = rows.row(int(i), named=True)
         if row["log"] not in spans:
             spans[row["log"]] = _log_span(scenes, row["location"], row["log"])
+        if spans[row["log"]] is None:  # no lidar frames: no scenario of the log can be simulated
+            continue
         first, last = spans[row["log"]]
         t0 = row["anchor_timestamp_us"]
         fits = t0 - history_us >= first - SLACK_US and t0 + duration_us <= last + SLACK_US
@@ -54,11 +56,11 @@ def draw_scenarios(scenes: Path, scenarios: Path, split: str, config: Simulation
     return chosen
 
 
-def _log_span(scenes: Path, location: str, log: str) -> tuple[int, int]:
-    """The first and last lidar frame times of a log (us)."""
+def _log_span(scenes: Path, location: str, log: str) -> tuple[int, int] | None:
+    """The first and last lidar frame times of a log (us); None for a log without frames."""
     path = partition(Path(scenes), "frames", location, log) / "part-0.parquet"
     try:
         t = pl.read_parquet(path, columns=["timestamp_us"])["timestamp_us"]
     except (OSError, pl.exceptions.PolarsError) as exc:
         raise ValueError(f"{path}: cannot read the log's frames: {exc}") from None
-    return int(t.min()), int(t.max())
+    return (int(t.min()), int(t.max())) if len(t) else None
