@@ -313,7 +313,9 @@ def remote_error(url: str, error: BaseException) -> OSError:
     chain = [error]
     while (cause := chain[-1].__cause__ or chain[-1].__context__) is not None and len(chain) < 16:
         chain.append(cause)
-    status = next((e for e in chain if isinstance(getattr(e, "status", None), int)), None)
+    if any(type(e).__name__ == "TooManyRedirects" for e in chain):  # aiohttp's, whose "status" is 0
+        return OSError(f"{url}: too many redirects (the server redirects in a loop)")
+    status = next((e for e in chain if isinstance(getattr(e, "status", None), int) and e.status > 0), None)
     if status is not None:
         kind = FileNotFoundError if status.status == 404 else OSError
         return kind(f"{url}: HTTP {status.status} ({getattr(status, 'message', '') or 'no reason given'})")
