@@ -37,6 +37,20 @@ def _budget(name: str) -> Budget:
         raise OptionError("--budget", str(exc)) from None
 
 
+def _model_settings(option: str, model: str, settings: object) -> object:
+    """``settings`` for ``model`` as ``option`` gave them, checked now (on the meta device, nothing
+    allocated) so that a bad one names the option before any shard is opened."""
+    from tofg_model.checkpoint import check_model
+    from tofg_model.models import MODELS
+
+    if model in MODELS:  # an unknown model is named by its own flag's check
+        try:
+            check_model(model, settings)
+        except ValueError as exc:
+            raise OptionError(option, str(exc)) from None
+    return settings
+
+
 @app.callback()
 def main() -> None:
     """TOFG models: stream TOFG shards to train and evaluate TOFG-GAT and the baselines."""
@@ -102,7 +116,8 @@ def train(
     if budget is not None:
         given = {**_budget(budget).settings(), **given}
     if model_config is not None:
-        given["model_config"] = json_object("--model-config", model_config)
+        given["model_config"] = _model_settings("--model-config", model or "tofg-gat",
+                                                json_object("--model-config", model_config))
     config = run_config(out, given, resume)
     try:
         run_training(shards, out, config, resume=resume, device=device, cache_dir=cache_dir,
@@ -202,6 +217,8 @@ def compare(
     if unknown:  # a typo would otherwise leave the model it meant at its defaults, silently
         raise OptionError("--model-configs", f"names {', '.join(unknown)}, not among the models compared "
                                              f"({', '.join(chosen)})")
+    for name, settings in per_model.items():
+        _model_settings(f"--model-configs {name}", name, settings)
     config = CompareConfig(models=chosen, seeds=int_list("--seeds", seeds, low=SEED_RANGE["min"], high=SEED_RANGE["max"]),
                            **{**_budget(budget).settings(), **overrides}, workers=workers, split=split,
                            model_configs=per_model)

@@ -17,6 +17,7 @@ from collections.abc import Callable
 import pytest
 from typer.testing import CliRunner
 
+from cli.data import app as data_app
 from cli.model import app as model_app
 from tests.model.conftest import TINY_CONFIGS
 from tests.model.test_checkpoint_safety import honest
@@ -31,8 +32,16 @@ from tofg_model.train import TrainConfig
 # what a stranger might write into a JSON field; 10**20 is the huge int, 1e20 the huge float
 BAD = (math.nan, math.inf, -math.inf, 1e20, 10**20, "a", {"x": 1})
 EDGE = (-1, 0, -1.0, 0.0)  # valid for some fields (a seed of 0, a dropout of 0), refused by others
-SECONDS = 3.0
+SECONDS = 10.0  # what is refused takes milliseconds; the bound is far below the 60 s of issue 25 case 5
 PEAK_BYTES = 64 << 20
+
+
+@pytest.fixture(scope="module", autouse=True)
+def warm():
+    """Each model built once before anything is measured: the first build imports and initialises
+    parts of torch, which is not what the bounds are about."""
+    for name in MODELS:
+        build_model(name, TINY_CONFIGS[name])
 
 
 def refusals(kind: str) -> tuple[object, ...]:
@@ -170,3 +179,46 @@ def test_the_training_settings_evaluate_reads_from_a_checkpoint_are_checked(tmp_
     save_checkpoint(tmp_path / "c.pt", checkpoint)
     with pytest.raises(CheckpointError, match=rf"^{tmp_path / 'c.pt'}: train_config.{key} is "):
         load_checkpoint(tmp_path / "c.pt")
+
+
+CLI_BAD = ("NaN", "Infinity", "-Infinity", "1e20", "100000000000000000000", '"a"', '{"x": 1}')
+
+
+@pytest.mark.parametrize("field", TOFG_FIELDS)
+def test_every_tofg_field_from_a_config_file_is_one_line_naming_the_file(field, tmp_path):
+    """``--config`` of build and render: the file and the field, exit 2, before any scene is read."""
+    config = tmp_path / "tofg.json"
+    for value in CLI_BAD:
+        config.write_text(f'{{"{field}": {value}}}')
+        for args in (["build", str(tmp_path / "scenes"), str(tmp_path / "t.parquet"), "--out", str(tmp_path / "o")],
+                     ["render", "--scenes", str(tmp_path), "--scenarios", str(tmp_path / "t.parquet")]):
+            result = bounded(lambda: CliRunner().invoke(data_app, [*args, "--config", str(config)]))
+            lines = result.stderr.splitlines()
+            assert result.exit_code == 2 and len(lines) == 1, (field, value, result.output)
+            assert lines[0].startswith(f"error: {config}: TofgConfig.{field} "), (field, value, lines)
+
+
+def model_flag_refuses(name: str, field: str, value: str, compare: bool, tmp_path) -> None:
+    """``train --model-config`` (or ``compare --model-configs``) with ``field`` set to the JSON text
+    ``value`` ends in one line naming the flag and the field, exit 2, before the shards are opened."""
+    settings = f'{{"{field}": {value}}}'
+    args, flag = ((["compare", "--models", name, "--model-configs", f'{{"{name}": {settings}}}'],
+                   f"--model-configs {name}") if compare else
+                  (["train", "--model", name, "--model-config", settings], "--model-config"))
+    result = bounded(lambda: CliRunner().invoke(model_app, [*args, "--shards", str(tmp_path / "nowhere"), "--out",
+                                                            str(tmp_path / "o")]))
+    lines = result.stderr.splitlines()
+    assert result.exit_code == 2 and len(lines) == 1, (name, field, value, result.output)
+    assert lines[0].startswith(f"error: {flag}: ") and field in lines[0], (name, field, value, lines)
+
+
+@pytest.mark.parametrize("name, field, kind", MODEL_FIELDS, ids=[f"{n}.{f}" for n, f, _ in MODEL_FIELDS])
+def test_every_model_field_from_the_command_line_is_one_line_naming_the_flag(name, field, kind, tmp_path):
+    """Every field through the flag (the values: the library sweep above, and the next test)."""
+    model_flag_refuses(name, field, "NaN", False, tmp_path)
+
+
+@pytest.mark.parametrize("value", CLI_BAD)
+@pytest.mark.parametrize("compare", [False, True])
+def test_every_bad_value_of_a_model_field_from_the_command_line_names_the_flag(value, compare, tmp_path):
+    model_flag_refuses("tofg-gat", "position_scale_m", value, compare, tmp_path)

@@ -72,5 +72,5 @@ def _describe(hint: object) -> str:
         return "null"
     if typing.get_origin(hint) is tuple:
         return f"a list of at most {MAX_ENTRIES} entries, each {_describe(typing.get_args(hint)[0])}"
-    return {bool: "true or false", str: "a string", int: f"an int of magnitude at most {MAX_MAGNITUDE:g}",
-            float: f"a finite number of magnitude at most {MAX_MAGNITUDE:g}"}.get(hint, str(hint))
+    return {bool: "true or false", str: "a string", int: "an int of magnitude at most 2^30",
+            float: "a finite number of magnitude at most 2^30"}.get(hint, str(hint))
