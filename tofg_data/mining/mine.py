@@ -55,7 +55,7 @@ class MineConfig:
             raise ValueError(f"--actors must be ego or all, got {self.actors!r}")
         # the ranges of tofg-data mine's flags: an anchor time is counted in frames of a log, and
         # anchors_per_change rows are made per change (10^9 was a MemoryError)
-        for name, low, high in (("history_s", 0.1, 60), ("future_s", 0.1, 60), ("anchor_offset_s", -60, 60),
+        for name, low, high in (("history_s", 0, 60), ("future_s", 0, 60), ("anchor_offset_s", -60, 60),
                                 ("anchor_spacing_s", 0.05, 60), ("spacing_s", 0.05, 86_400)):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and low <= value <= high):  # NaN fails too
