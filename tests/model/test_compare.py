@@ -4,7 +4,6 @@ the JSON and the picture; the LaneGCN order table appears only for lane-change s
 from __future__ import annotations
 
 import json
-import math
 import shutil
 
 import polars as pl
@@ -64,7 +63,9 @@ def test_compare_writes_every_table_and_picture(shards, report) -> None:
         assert sorted(row["per_seed"]) == ["0", "1"] and all(len(c) == 1 for c in row["curves"].values())
         assert row["ade"] == pytest.approx(sum(s["ade"] for s in row["per_seed"].values()) / 2)
         assert all((out / "runs" / name / f"seed-{seed}" / "best.pt").is_file() for seed in (0, 1))
-    assert math.isnan(rows["tofg-gat"]["min_ade"]) and rows["mmtransformer"]["min_ade"] <= rows["mmtransformer"]["ade"]
+    # a number that is not one (no proposals: NaN) is JSON's null, never the literal NaN
+    assert rows["tofg-gat"]["min_ade"] is None and rows["mmtransformer"]["min_ade"] <= rows["mmtransformer"]["ade"]
+    assert all(rows[name]["train_s_per_epoch"] is None for name in references)
     for name in references:
         assert rows[name]["reference"] and rows[name]["parameters"] == 0 and rows[name]["spread"]["ade"] == 0
     assert rows["stationary"]["ade"] > rows["constant-velocity"]["ade"]
