@@ -149,7 +149,8 @@ def plot_cmd(
     out: Path = typer.Option(Path("frame.png"), "--out", help="PNG to write."),
     at_s: float | None = typer.Option(None, "--at-s", min=0, max=LOG_MAX_S,
                                       help="Seconds into the log (default: the middle)."),
-    radius_m: float = typer.Option(80.0, "--radius-m", min=1, max=10_000, help="Half width of the view around the ego."),
+    radius_m: float = typer.Option(80.0, "--radius-m", min=1, max=10_000,
+                                   help="Half width of the view around the ego."),
 ) -> None:
     """Draw one frame of a log on its map (PNG).
 
@@ -378,7 +379,8 @@ def build(
     storage: str = typer.Option("factorised", "--storage",
                                 help="factorised (static map part once, sparse occupancy; smaller) or materialised; "
                                      "readers yield the same tensors."),
-    workers: int = typer.Option(1, "--workers", min=1, max=WORKERS_MAX, help="Worker processes (or Ray tasks at once)."),
+    workers: int = typer.Option(1, "--workers", min=1, max=WORKERS_MAX,
+                                help="Worker processes (or Ray tasks at once)."),
     executor: str = typer.Option("local", "--executor", help="local (process pool) or ray."),
     address: str | None = typer.Option(None, "--address", help="Ray cluster address (default: a local Ray)."),
 ) -> None:

@@ -82,7 +82,8 @@ def train(
                                             help="Linear warm-up steps (default 0)."),
     grad_clip_norm: float | None = typer.Option(None, "--grad-clip-norm", **TRAINING["grad_clip_norm"],
                                                 help="Clip the gradient norm to this (default 0: no clipping)."),
-    seed: int | None = typer.Option(None, "--seed", **TRAINING["seed"], help="Initial weights and data order (default 0)."),
+    seed: int | None = typer.Option(None, "--seed", **TRAINING["seed"],
+                                    help="Initial weights and data order (default 0)."),
     heading_weight: float | None = typer.Option(None, "--heading-weight", **TRAINING["heading_weight"],
                                                 help="Weight of the heading term of the loss (default 1)."),
     workers: int | None = typer.Option(None, "--workers", **TRAINING["workers"],
@@ -219,7 +220,8 @@ def compare(
                                              f"({', '.join(chosen)})")
     for name, settings in per_model.items():
         _model_settings(f"--model-configs {name}", name, settings)
-    config = CompareConfig(models=chosen, seeds=int_list("--seeds", seeds, low=SEED_RANGE["min"], high=SEED_RANGE["max"]),
+    seed_list = int_list("--seeds", seeds, low=SEED_RANGE["min"], high=SEED_RANGE["max"])
+    config = CompareConfig(models=chosen, seeds=seed_list,
                            **{**_budget(budget).settings(), **overrides}, workers=workers, split=split,
                            model_configs=per_model)
     try:

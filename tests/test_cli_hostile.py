@@ -58,7 +58,8 @@ def test_one_table_decides_every_exit_code(tmp_path):
 
 def test_python_dash_m_registers_every_command():
     """Issue 24: the __main__ guard of cli/data.py ran the app before four commands were defined."""
-    for module, commands in (("cli.data", ("build", "verify", "inspect", "card")), ("cli.model", ("simulate", "report"))):
+    for module, commands in (("cli.data", ("build", "verify", "inspect", "card")),
+                             ("cli.model", ("simulate", "report"))):
         done = subprocess.run([sys.executable, "-m", module, "--help"], cwd=REPO, capture_output=True, text=True,
                               timeout=120)
         assert done.returncode == 0 and all(f" {c} " in done.stdout for c in commands), done.stdout
