@@ -145,3 +145,17 @@ def test_a_fused_edge_kernel_without_a_compiler_is_named(tmp_path):
     assert done.returncode == 2 and done.stderr.count("\n") == 1, done.stderr
     assert done.stderr.startswith(f"error: {tmp_path / 'fused.pt'}: model 'tofg-gat': edge_kernel 'fused' cannot "
                                   "run here: no C compiler ('/nonexistent' not found; set CC)"), done.stderr
+
+
+def test_a_metrics_file_that_is_not_json_lines_is_named(tmp_path):
+    """A non-JSON metrics.jsonl named no file; a null (a NaN written as JSON) reads back as NaN."""
+    path = tmp_path / "metrics.jsonl"
+    path.write_text('{"epoch": 1, "val_loss": null}\n\n{oops\n')
+    with pytest.raises(ValueError, match=rf"^{path}: line 3 is not JSON \("):
+        train_module.read_metrics(path)
+    path.write_text('{"epoch": 1, "val_loss": null}\n[1]\n')
+    with pytest.raises(ValueError, match=rf"^{path}: line 2 is not a JSON object of an epoch's metrics$"):
+        train_module.read_metrics(path)
+    path.write_text('{"epoch": 1, "val_loss": null}\n')
+    [record] = train_module.read_metrics(path)
+    assert record["epoch"] == 1 and math.isnan(record["val_loss"])
