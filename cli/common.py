@@ -58,8 +58,8 @@ def describe(error: object) -> str:
     return "; ".join(line.strip() for line in text.splitlines() if line.strip())
 
 
-def _stage_failed(error: BaseException) -> str:
-    assert isinstance(error, subprocess.CalledProcessError)
+def _stage_failed(error: Any) -> str:
+    """A ``subprocess.CalledProcessError`` of a reproduce stage: which command, and how to go on."""
     return f"stage failed (exit {error.returncode}): {' '.join(map(str, error.cmd))}; rerun to resume"
 
 
@@ -81,16 +81,6 @@ def print_error(message: object) -> None:
     """One error line on stderr: ``error: <message>`` (the message is text: paths and reasons may
     hold brackets)."""
     _errors.print(Text.assemble(("error:", "red"), " ", describe(message)))
-
-
-def fail(error: BaseException) -> typer.Exit:
-    """Print ``error`` by ``ERRORS`` and return the ``typer.Exit`` of its exit code, to raise;
-    ``error`` itself is raised again when no entry matches (a bug keeps its traceback)."""
-    for kind, code, line in ERRORS:
-        if isinstance(error, kind):
-            print_error(line(error))
-            return typer.Exit(code)
-    raise error
 
 
 def json_object(option: str, text: str) -> dict[str, Any]:
@@ -132,20 +122,20 @@ def cache_max_bytes(gb: float) -> int:
     return int(gb * 1e9)
 
 
-def error_boundary() -> type[TyperGroup]:
-    """A Typer group class whose commands' errors ``ERRORS`` names end as one line on stderr with
-    that exit code; and whose usage errors are one line too where stderr is not a terminal."""
+class ErrorBoundary(TyperGroup):
+    """The Typer group class of both apps: its commands' errors that ``ERRORS`` names end as one
+    line on stderr with that exit code; and its usage errors are one line too where stderr is not
+    a terminal."""
 
-    class ErrorBoundary(TyperGroup):
-        def main(self, *args: Any, **kwargs: Any) -> Any:
-            if not sys.stderr.isatty():  # Click's plain usage errors: one line, not a box wrapped to 80 columns
-                self.rich_markup_mode = None
-            return super().main(*args, **kwargs)
+    def main(self, *args: Any, **kwargs: Any) -> Any:
+        if not sys.stderr.isatty():  # Click's plain usage errors: one line, not a box wrapped to 80 columns
+            self.rich_markup_mode = None
+        return super().main(*args, **kwargs)
 
-        def invoke(self, ctx: typer.Context) -> Any:
-            try:
-                return super().invoke(ctx)
-            except tuple(kind for kind, _, _ in ERRORS) as error:
-                raise fail(error) from None
-
-    return ErrorBoundary
+    def invoke(self, ctx: typer.Context) -> Any:
+        try:
+            return super().invoke(ctx)
+        except tuple(kind for kind, _, _ in ERRORS) as error:
+            code, line = next((code, line) for kind, code, line in ERRORS if isinstance(error, kind))
+            print_error(line(error))
+            raise typer.Exit(code) from None

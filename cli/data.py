@@ -13,8 +13,8 @@ from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn, T
 from rich.markup import escape
 from rich.table import Table
 
-from cli.common import (CACHE_MAX_GB, CACHE_MAX_GB_RANGE, CACHE_MAX_HELP, SEED_RANGE, WORKERS_MAX, OptionError,
-                        cache_max_bytes, error_boundary, png_path)
+from cli.common import (CACHE_MAX_GB, CACHE_MAX_GB_RANGE, CACHE_MAX_HELP, SEED_RANGE, WORKERS_MAX, ErrorBoundary,
+                        OptionError, cache_max_bytes, png_path)
 from tofg_data.build import MAX_SHARD_SIZE_MB
 from tofg_data.nuplan.locations import LOCATIONS
 
@@ -25,7 +25,7 @@ app = typer.Typer(
     help="TOFG data pipeline: nuPlan logs -> Parquet scenes -> scenarios -> TOFG shards.",
     no_args_is_help=True,
     add_completion=False,
-    cls=error_boundary(),
+    cls=ErrorBoundary,
 )
 LOCATION_NAMES = ", ".join(loc.map_name for loc in LOCATIONS)
 # the longest log synth writes or plot and mine read times of, in seconds: a day

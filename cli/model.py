@@ -12,7 +12,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from cli.common import (CACHE_DIR_HELP, CACHE_MAX_GB, CACHE_MAX_GB_RANGE, CACHE_MAX_HELP, SEED_RANGE, WORKERS_MAX,
-                        OptionError, cache_max_bytes, error_boundary, int_list, json_object, png_path, print_error)
+                        ErrorBoundary, OptionError, cache_max_bytes, int_list, json_object, png_path, print_error)
 from tofg_model.budget import SETTING_RANGES as TRAINING
 from tofg_model.budget import Budget, budget as named_budget
 from tofg_model.simulation.config import MAX_DURATION_S
@@ -24,7 +24,7 @@ app = typer.Typer(
     help="TOFG models: stream TOFG shards to train and evaluate TOFG-GAT and the baselines.",
     no_args_is_help=True,
     add_completion=False,
-    cls=error_boundary(),
+    cls=ErrorBoundary,
 )
 BUDGET_HELP = ("Training budget: paper (Adam lr 1e-5, batch 3, 60 epochs), cpu (what a 2-core machine finishes; "
                "tofg_model/budget.py) or smoke (tests); explicit flags override its fields.")
