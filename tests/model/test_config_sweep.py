@@ -24,7 +24,7 @@ from tests.model.test_checkpoint_safety import honest
 from tofg_data.shards.manifest import Manifest, ShardEntry
 from tofg_data.tofg.config import TofgConfig, load_config
 from tofg_data.tofg.factorised import training_problems
-from tofg_model.checkpoint import CheckpointError, bounded_model, load_checkpoint, save_checkpoint
+from tofg_model.checkpoint import CheckpointError, bounded_model, check_model, load_checkpoint, save_checkpoint
 from tofg_model.models import MODELS, build_model
 from tofg_model.models.size import DEPTHS, MAX_DEPTH
 from tofg_model.train import TrainConfig
@@ -42,6 +42,7 @@ def warm():
     parts of torch, which is not what the bounds are about."""
     for name in MODELS:
         build_model(name, TINY_CONFIGS[name])
+        check_model(name, TINY_CONFIGS[name])  # on the meta device, whose first use imports torch's decompositions
 
 
 def refusals(kind: str) -> tuple[object, ...]:
@@ -137,6 +138,15 @@ def test_a_deep_model_is_refused_before_anything_is_built(name):
         outcome = bounded(lambda: bounded_model(name, {**TINY_CONFIGS[name], field: 100_000}))
         assert isinstance(outcome, ValueError), (name, field, outcome)
         assert str(outcome) == f"{field} is 100000; a model may have at most {MAX_DEPTH} (model {name!r})"
+
+
+@pytest.mark.parametrize("name, field, kind", [f for f in MODEL_FIELDS if f[2] in ("int", "int | None")],
+                         ids=[f"{n}.{f}" for n, f, k in MODEL_FIELDS if k in ("int", "int | None")])
+def test_every_int_setting_at_100000_is_checked_quickly(name, field, kind):
+    """A width that large is refused by the parameter count on the meta device, a depth by
+    size.DEPTHS before it; a new depth setting missing from DEPTHS makes this test slow, and fail."""
+    outcome = bounded(lambda: check_model(name, {**TINY_CONFIGS[name], field: 100_000}))
+    assert outcome is None or (isinstance(outcome, ValueError) and str(outcome)), (name, field, outcome)
 
 
 def test_a_checkpoint_asking_for_a_deep_or_infinite_model_is_refused_naming_it(tmp_path):
