@@ -41,14 +41,16 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from torch.nn.parallel import DistributedDataParallel
 
-from tofg_data.atomic_files import atomic_output, write_text_atomic
+from tofg_data.atomic_files import atomic_output, json_text, write_text_atomic
 from tofg_data.output_folders import claim_folder
 from tofg_data.shards.shard_set import DEFAULT_CACHE_MAX_BYTES, ShardSet
-from tofg_model.checkpoint import (bounded_model, check_shards, data_identity, load_checkpoint, load_weights,
-                                   save_checkpoint)
+from tofg_data.tofg.factorised import training_problems
+from tofg_model.budget import SETTING_RANGES
+from tofg_model.checkpoint import (bounded_model, check_model, check_shards, data_identity, load_checkpoint,
+                                   load_weights, save_checkpoint)
 from tofg_model.data import ShardBatches, make_loader
 from tofg_model.distributed import Dist, start, stop
-from tofg_model.evaluate import EvalResult, evaluate_checkpoint, metrics_table, require_samples, run_evaluation
+from tofg_model.evaluate import EvalResult, evaluate_checkpoint, metrics_table, run_evaluation
 from tofg_model.metrics import METRICS
 from tofg_model.models import MODELS
 from tofg_model.objective import TrainingObjective
@@ -100,13 +102,17 @@ class TrainConfig:
                 raise ValueError(f"training setting {f.name} is {value!r}, not {f.type}")
         if self.model not in MODELS:
             raise ValueError(f"unknown model {self.model!r}; choose one of {', '.join(sorted(MODELS))}")
-        if self.epochs < 1 or self.batch_size < 1 or self.buffer_size < 1 or self.workers < 0 or self.patience < 0:
-            raise ValueError("epochs, batch_size and buffer_size must be >= 1, workers and patience >= 0")
-        if not self.lr > 0 or not self.heading_weight >= 0:
-            raise ValueError("lr must be > 0 and heading_weight >= 0")
-        if self.schedule not in SCHEDULES or self.warmup_steps < 0 or not self.grad_clip_norm >= 0:
-            raise ValueError(f"schedule must be one of {', '.join(SCHEDULES)}, warmup_steps >= 0 and "
-                             "grad_clip_norm >= 0 (0: no clipping)")
+        for name, bounds in SETTING_RANGES.items():
+            value = getattr(self, name)
+            if not (math.isfinite(value) and bounds["min"] <= value <= bounds["max"]):
+                raise ValueError(f"training setting {name} is {value!r}; it must be in "
+                                 f"[{bounds['min']:g}, {bounds['max']:g}]")
+        try:  # before any shard is opened: a model config that cannot be built is refused at once
+            check_model(self.model, self.model_config)
+        except ValueError as exc:
+            raise ValueError(f"training setting model_config: {exc}") from None
+        if self.schedule not in SCHEDULES:
+            raise ValueError(f"schedule must be one of {', '.join(SCHEDULES)}, got {self.schedule!r}")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-ready values."""
@@ -134,8 +140,9 @@ class TrainingInterrupted(Exception):
     """The run stopped on a signal after saving ``last.pt``; ``--resume`` continues it."""
 
     def __init__(self, path: Path, epoch: int, batches_done: int) -> None:
-        super().__init__(f"interrupted in epoch {epoch + 1} after {batches_done} batches; saved {path}; "
-                         "continue with --resume")
+        # where the run stopped, for a caller that says itself how to continue (compare reruns)
+        self.progress = f"interrupted in epoch {epoch + 1} after {batches_done} batches; saved {path}"
+        super().__init__(f"{self.progress}; continue with --resume")
         self.path, self.epoch, self.batches_done = path, epoch, batches_done
 
 
@@ -210,8 +217,9 @@ def _train(shards: str | Path, out: Path, config: TrainConfig | None, resume: bo
             # best.pt, metrics.jsonl, loss.png and eval-*.json are replaced as the run goes: only in a folder of ours
             claim_folder(out, "tofg-model train")
         config = TrainConfig.from_dict(checkpoint["train_config"]) if config is None else config
-        for split in (config.train_split, config.val_split):
-            require_samples(shard_set, split)
+        problems = training_problems(shard_set.manifest, (config.train_split, config.val_split))
+        if problems:  # the checks tofg-data verify makes of the set
+            raise ValueError(f"{shard_set.location}: cannot be trained on: {'; '.join(problems)}")
         run = _Run(out, config, dist, shard_set, checkpoint)
         with _progress_bars(console) as bars:
             for epoch in range(run.progress["epoch"], config.epochs):
@@ -221,6 +229,10 @@ def _train(shards: str | Path, out: Path, config: TrainConfig | None, resume: bo
                 if dist.any(stops.requested):  # a signal during validation: the epoch's last.pt is written
                     raise TrainingInterrupted(out / LAST, epoch + 1, 0)
         has_test = config.test_split in shard_set.splits and shard_set.__len__(config.test_split) > 0
+    if run.best["epoch"] == 0:  # every epoch's validation loss was NaN or infinite: there is no best.pt
+        raise ValueError(f"{out}: the validation loss was not finite in any of {run.progress['epoch']} epochs "
+                         f"({out / METRICS_FILE}), so no {BEST} was written; the run diverged: try a lower --lr "
+                         "or --heading-weight, or --grad-clip-norm")
 
     if dist.is_main and not plot_curves(out / METRICS_FILE, out / PLOT) and console is not None:
         console.print(f"{PLOT}: {MISSING}", markup=False)  # [plots] is text, not a style
@@ -381,12 +393,13 @@ def _progress_bars(console: Console | None) -> Progress:
 
 def _write_metrics(path: Path, records: list[dict[str, Any]]) -> None:
     # rewritten whole and atomically (a few dozen lines): a crash cannot leave half a line
-    write_text_atomic(path, "".join(json.dumps(r, sort_keys=True) + "\n" for r in records))
+    write_text_atomic(path, "".join(json_text(r, sort_keys=True) + "\n" for r in records))
 
 
 def read_metrics(path: Path) -> list[dict[str, Any]]:
     """The lines of a ``metrics.jsonl`` (none if it is missing), each checked to be an epoch's
-    record: a ``ValueError`` naming the file and line otherwise."""
+    record, a number that was not finite (written as null) as NaN again: a ``ValueError`` naming
+    the file and line otherwise."""
     if not path.exists():
         return []
     records = []
@@ -398,7 +411,7 @@ def read_metrics(path: Path) -> list[dict[str, Any]]:
 
 def _metrics_record(line: str, where: str) -> dict[str, Any]:
     """One line of ``metrics.jsonl``: a JSON object whose ``epoch`` is an int >= 1 and whose values
-    that are read back (``METRIC_NUMBERS``) are numbers."""
+    that are read back (``METRIC_NUMBERS``) are numbers or null (NaN)."""
     try:
         record = json.loads(line)
     except ValueError as exc:
@@ -408,6 +421,7 @@ def _metrics_record(line: str, where: str) -> dict[str, Any]:
     epoch = record.get("epoch")
     if type(epoch) is not int or epoch < 1:
         raise ValueError(f"{where}: 'epoch' is {epoch!r}, not an integer >= 1")
+    record = {k: math.nan if v is None else v for k, v in record.items()}
     bad = [k for k in METRIC_NUMBERS if type(record.get(k)) not in (int, float)]
     if bad:
         raise ValueError(f"{where}: not a number: {', '.join(f'{k!r} ({record.get(k)!r})' for k in bad)}")

@@ -112,7 +112,7 @@ def test_diagnose_and_breakdown_refuse_what_they_cannot_run(tmp_path):
     runner = CliRunner()
     both = runner.invoke(app, ["diagnose", "--shards", str(tmp_path), "--model", "tofg-gat", "--checkpoint",
                                str(tmp_path / "best.pt")])
-    assert both.exit_code == 1 and "a checkpoint or a model name, not both" in both.output
+    assert both.exit_code == 2 and "a checkpoint or a model name, not both" in both.output
     unknown = runner.invoke(app, ["breakdown", "--shards", str(tmp_path), "--references", "constant-speed"])
     assert unknown.exit_code == 2 and "--references: unknown constant-speed" in unknown.output
     nothing = runner.invoke(app, ["breakdown", "--shards", str(tmp_path), "--references", "none"])

@@ -414,7 +414,9 @@ def remote_error(url: str, error: BaseException) -> OSError:
     while (cause := chain[-1].__cause__ or chain[-1].__context__) is not None and len(chain) < 16:
         chain.append(cause)
     url = redact_text(url)  # the backends' own texts may quote the URL with its credentials
-    status = next((e for e in chain if isinstance(getattr(e, "status", None), int)), None)
+    if any(type(e).__name__ == "TooManyRedirects" for e in chain):  # aiohttp's, whose "status" is 0
+        return OSError(f"{url}: too many redirects (the server redirects in a loop)")
+    status = next((e for e in chain if isinstance(getattr(e, "status", None), int) and e.status > 0), None)
     if status is not None:
         kind = FileNotFoundError if status.status == 404 else OSError
         reason = redact_text(str(getattr(status, "message", "") or "no reason given"))

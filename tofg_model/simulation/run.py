@@ -5,7 +5,6 @@ same for any number of workers; results are gathered in the scenarios' drawn ord
 
 from __future__ import annotations
 
-import math
 import os
 import platform
 import time
@@ -16,6 +15,7 @@ from pathlib import Path
 import polars as pl
 import torch
 
+from tofg_data.atomic_files import finite_json
 from tofg_data.executors import make_executor
 from tofg_data.output_folders import claim_folder
 from tofg_data.executors.progress import progress_queue
@@ -101,7 +101,7 @@ def run_scenario(job: ScenarioJob) -> dict:
             "ego": {"time_s": rollout.ego.time_s.tolist(), "x": rollout.ego.x.tolist(), "y": rollout.ego.y.tolist(),
                     "yaw": rollout.ego.yaw.tolist(), "speed_mps": rollout.ego.speed_mps.tolist()},
         })
-    return json_ready({"scenario": name, "location": row["location"], "log": row["log"],
+    return finite_json({"scenario": name, "location": row["location"], "log": row["log"],
                        "anchor_token": row["anchor_token"], "runs": runs,
                        "goal": {"kind": goal_kind, "x": float(goal[0]), "y": float(goal[1]), "yaw": float(goal[2])},
                        "expert": {"x": expert.x.tolist(), "y": expert.y.tolist(), "yaw": expert.yaw.tolist()}})
@@ -117,20 +117,6 @@ def hardware(threads: int) -> str:
                  if line.startswith("model name")]
         model = names[0] if names else model
     return f"CPU {model}, {os.cpu_count()} logical cores, {threads} torch thread(s) per scenario"
-
-
-def json_ready(value: object) -> object:
-    """``value`` with every NaN or infinite float as None: JSON has neither, and None compares
-    equal to itself (the record of two runs can be compared as it is)."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: json_ready(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [json_ready(v) for v in value]
-    return value
-
-
 def _reporter(progress: object | None, scenario: str, planner_index: int, planners: int,
               planner: str) -> Callable[[int, int], None] | None:
     """Replans done in the scenario, over all its planners, onto the progress queue."""
