@@ -28,6 +28,7 @@ from tofg_model.data import ShardBatches, collate
 from tofg_model.evaluate import evaluate_checkpoint
 from tofg_model.metrics import trajectory_errors
 from tofg_model.models import build_model
+from tofg_model.models.tofg_gat import LITERAL_TOFG_GAT
 from tofg_model.train import StopRequests, TrainConfig, TrainingInterrupted, train
 
 REPO = Path(__file__).resolve().parents[2]
@@ -139,7 +140,7 @@ def test_cli_evaluates_a_reference_predictor_and_refuses_bad_budgets(shard_root,
     neither = runner.invoke(app, ["evaluate", "--shards", str(shard_root)])
     assert neither.exit_code == 2 and "either --checkpoint or --model" in neither.output
     bad = runner.invoke(app, ["train", "--shards", str(shard_root), "--out", str(tmp_path / "r"), "--budget", "gpu"])
-    assert bad.exit_code == 2 and "unknown budget 'gpu'; choose one of paper, cpu, smoke" in bad.output
+    assert bad.exit_code == 2 and "unknown budget 'gpu'; choose one of paper, cpu, converge, smoke" in bad.output
 
 
 def test_a_checkpoint_from_before_the_output_setting_loads_in_the_absolute_form(shard_root, tmp_path):
@@ -149,6 +150,30 @@ def test_a_checkpoint_from_before_the_output_setting_loads_in_the_absolute_form(
     assert model_from_checkpoint(checkpoint).config.output == "cv-residual"
     del checkpoint["model"]["config"]["output"]  # as written before models had the setting
     assert model_from_checkpoint(checkpoint).config.output == "absolute"
+    # before TOFG-GAT had conditioning settings, it was the literal form, whatever the defaults are now
+    train(shard_root, tmp_path / "literal", config(epochs=1, model_config={**TINY, **LITERAL_TOFG_GAT}),
+          cache_dir=tmp_path / "cache")
+    checkpoint = load_checkpoint(tmp_path / "literal" / "best.pt")
+    for key in LITERAL_TOFG_GAT:
+        del checkpoint["model"]["config"][key]
+    rebuilt = model_from_checkpoint(checkpoint).config
+    assert {key: getattr(rebuilt, key) for key in LITERAL_TOFG_GAT} == LITERAL_TOFG_GAT
+
+
+def test_patience_stops_a_run_once_validation_has_not_improved_for_that_many_epochs(shard_root, tmp_path):
+    """At a rate too high to keep improving, the run ends at the first epoch `patience` epochs past
+    its best, computed here from the validation losses it recorded; without patience it runs all."""
+    result = train(shard_root, tmp_path / "run", config(epochs=8, lr=0.3, patience=1), cache_dir=tmp_path / "cache")
+    losses = [json.loads(line)["val_loss"] for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    best, expected = 0, None
+    for epoch, loss in enumerate(losses, start=1):
+        if loss < (losses[best - 1] if best else float("inf")):
+            best = epoch
+        if epoch - best >= 1:
+            expected = epoch
+            break
+    assert expected is not None and len(losses) == expected < 8, losses
+    assert result.epochs == expected and result.best_epoch == best
 
 
 def test_interrupted_run_resumes_to_the_weights_of_an_uninterrupted_one(shard_root, tmp_path, monkeypatch):
@@ -174,7 +199,7 @@ def test_interrupted_run_resumes_to_the_weights_of_an_uninterrupted_one(shard_ro
 
     with pytest.raises(FileExistsError, match="already holds a run"):
         train(shard_root, run, config(epochs=3), cache_dir=tmp_path / "cache")
-    with pytest.raises(ValueError, match="only epochs may change: lr: run 0.001, now 0.01"):
+    with pytest.raises(ValueError, match="only epochs, patience may change: lr: run 0.001, now 0.01"):
         train(shard_root, run, config(epochs=3, lr=1e-2), resume=True, cache_dir=tmp_path / "cache")
     resumed = train(shard_root, run, config(epochs=3), resume=True, cache_dir=tmp_path / "cache")
     assert len(calls) == 3 * steps_per_epoch  # every step once: none repeated, none left out
