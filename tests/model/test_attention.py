@@ -44,8 +44,8 @@ def test_tofg_gat_weights_sum_to_one_per_head_and_equal_a_direct_softmax(samples
     # sample 1: its nodes start after sample 0's, so a wrong offset shows
     with torch.no_grad():
         h = model.encode(batch)
-        query = model.ego_query(h, batch)[1]
-        nodes = h[batch.batch == 1]
+        query, keyed = model.attention_inputs(h, model.ego_embedding(h, batch))
+        query, nodes = query[1], keyed[batch.batch == 1]
         q = model.attention.q(query).view(2, -1)
         k = model.attention.k(nodes).view(len(nodes), 2, -1)
         direct = torch.softmax((k * q).sum(-1) / math.sqrt(q.shape[1]), dim=0).double().numpy()

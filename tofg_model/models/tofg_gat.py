@@ -225,14 +225,18 @@ class TofgGat(nn.Module):
         counts = torch.bincount(slot, minlength=samples * frames).clamp(min=1).to(h.dtype)[:, None]
         return h_ego + self.ego_history((summed / counts).view(samples, -1))
 
+    def attention_inputs(self, h: Tensor, h_ego: Tensor) -> tuple[Tensor, Tensor]:
+        """The query (B, hidden) and the nodes (N, hidden) the cross-attention reads: h_ego and h,
+        each through its LayerNorm with ``attention_norm``."""
+        if self.node_norm is None:
+            return h_ego, h
+        return self.query_norm(h_ego), self.node_norm(h)
+
     def attend(self, batch: TofgBatch) -> tuple[Tensor, Tensor]:
         """The prediction (B, steps, 3) and the ego's attention weights over the nodes (N, heads)."""
         h = self.encode(batch)
         h_ego = self.ego_embedding(h, batch)
-        if self.node_norm is not None:
-            y, weights = self.attention(self.query_norm(h_ego), self.node_norm(h), batch.batch)
-        else:
-            y, weights = self.attention(h_ego, h, batch.batch)
+        y, weights = self.attention(*self.attention_inputs(h, h_ego), batch.batch)
         c = self.config
         if c.decoder_input == "attention+ego":
             y = y + h_ego
