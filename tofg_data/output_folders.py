@@ -10,10 +10,11 @@ is a statement of intent, not a lock: whoever can write the folder can write the
 from __future__ import annotations
 
 import errno
-import json
 import os
 import shutil
 from pathlib import Path
+
+from tofg_data.atomic_files import json_text
 
 MARKER = ".tofg-output"
 
@@ -46,7 +47,7 @@ def claim_folder(path: Path, command: str) -> Path:
     except FileExistsError:
         return path
     with os.fdopen(fd, "w", encoding="utf-8") as f:
-        f.write(json.dumps({"created_by": "tofg", "command": command}) + "\n")
+        f.write(json_text({"created_by": "tofg", "command": command}) + "\n")
     return path
 
 

@@ -89,7 +89,7 @@ def test_nan_weights_evaluate_to_valid_json(shard_root, tmp_path):
     checkpoint["data"]["tofg"] = json.loads((shard_root / "manifest.json").read_text())["config"]["tofg"]
     save_checkpoint(tmp_path / "nan.pt", checkpoint)
     result = CliRunner().invoke(app, ["evaluate", "--shards", str(shard_root), "--checkpoint", str(tmp_path / "nan.pt"),
-                                      "--workers", "0", "--device", "cpu"])
+                                      "--workers", "0", "--device", "cpu", "--out", str(tmp_path / "eval-test.json")])
     assert result.exit_code == 0, result.output
     text = (tmp_path / "eval-test.json").read_text()
     record = json.loads(text, parse_constant=lambda word: pytest.fail(f"{word} in eval-test.json"))
@@ -150,12 +150,13 @@ def test_a_fused_edge_kernel_without_a_compiler_is_named(tmp_path):
 def test_a_metrics_file_that_is_not_json_lines_is_named(tmp_path):
     """A non-JSON metrics.jsonl named no file; a null (a NaN written as JSON) reads back as NaN."""
     path = tmp_path / "metrics.jsonl"
-    path.write_text('{"epoch": 1, "val_loss": null}\n\n{oops\n')
-    with pytest.raises(ValueError, match=rf"^{path}: line 3 is not JSON \("):
+    line = '{"epoch": 1, "train_loss": 1.0, "val_loss": null, "val_ade": 1.0, "val_fde": 2.0, "seconds": 3.0}'
+    path.write_text(f"{line}\n\n{{oops\n")
+    with pytest.raises(ValueError, match=rf"^{path}: line 3: not JSON \("):
         train_module.read_metrics(path)
-    path.write_text('{"epoch": 1, "val_loss": null}\n[1]\n')
-    with pytest.raises(ValueError, match=rf"^{path}: line 2 is not a JSON object of an epoch's metrics$"):
+    path.write_text(f"{line}\n[1]\n")
+    with pytest.raises(ValueError, match=rf"^{path}: line 2: not a JSON object of an epoch's metrics$"):
         train_module.read_metrics(path)
-    path.write_text('{"epoch": 1, "val_loss": null}\n')
+    path.write_text(f"{line}\n")
     [record] = train_module.read_metrics(path)
     assert record["epoch"] == 1 and math.isnan(record["val_loss"])

@@ -297,7 +297,7 @@ def test_the_command_writes_the_table_the_record_and_the_picture(city_scenes, ci
     assert bad.exit_code == 2 and "unknown teleport" in bad.output
     bad = CliRunner().invoke(app, ["simulate", "--scenes", str(city_scenes), "--scenarios", str(city_scenarios),
                                    "--correction", "psychic", "--out", str(out)])
-    assert bad.exit_code == 2 and "--correction: choose from causal, oracle, off" in bad.output
+    assert bad.exit_code == 2 and "--correction: 'psychic'; choose from causal, oracle, off" in bad.output
     alias = CliRunner().invoke(app, ["simulate", "--scenes", str(city_scenes), "--scenarios", str(city_scenarios),
                                      "--num", "1", "--duration-s", "2", "--planners", "expert", "--no-correction",
                                      "--goal", "end-of-drive", "--out", str(tmp_path / "alias")])

@@ -54,7 +54,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from tofg_data.atomic_files import write_text_atomic
+from tofg_data.atomic_files import json_text, write_text_atomic
 from tofg_data.shards.shard_set import DOWNLOADS_DIR
 
 SOURCE = Path(__file__).with_name("edge_kernel.c")
@@ -245,7 +245,7 @@ def _build(folder: Path, key: str, compiler: str) -> str | None:
             os.replace(built, target)
         # after the library is in place, so a sidecar never names a missing or half-written file
         write_text_atomic(sidecar_path(folder, key),
-                          json.dumps({"file": target.name, "bytes": size, "sha256": digest}) + "\n")
+                          json_text({"file": target.name, "bytes": size, "sha256": digest}) + "\n")
     except (OSError, subprocess.SubprocessError) as exc:
         return f"could not build {target}: {exc}"
     return None
