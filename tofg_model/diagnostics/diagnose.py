@@ -57,6 +57,9 @@ class Diagnosis:
     relu: list[ReluSite]
     gradients: dict[str, float]
     probes: dict[str, float] = field(default_factory=dict)
+    # per probed feature set: the mean distance of a sample's features from their mean over the
+    # samples, over the features' mean norm (near 0: every sample looks the same, a collapse)
+    spread: dict[str, float] = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         """Plain JSON-ready values."""
@@ -64,7 +67,7 @@ class Diagnosis:
                 "degree_norms": self.degree_norms,
                 "attention": [vars(h) for h in self.attention],
                 "relu": [{**vars(s), "dead_share": s.dead_share} for s in self.relu],
-                "gradients": self.gradients, "probes": self.probes}
+                "gradients": self.gradients, "probes": self.probes, "spread": self.spread}
 
 
 def visible_model(name: str, model: nn.Module) -> nn.Module:
@@ -226,9 +229,16 @@ def diagnose(name: str, model: nn.Module, batches: Sequence[TofgBatch], fit_batc
         low, high = torch.quantile(rows[:, 0], torch.tensor([0.25, 0.75], dtype=torch.float64))
         degree_norms = {"lowest quarter of in-degree": float(rows[rows[:, 0] <= low, 1].mean()),
                         "highest quarter of in-degree": float(rows[rows[:, 0] >= high, 1].mean())}
-    probes = {}
+    probes, spread = {}, {}
     if fit:
         target_fit, target_test = fit.pop("target deviation"), test.pop("target deviation")
         probes = {key: probe_r2(fit[key], target_fit, test[key], target_test) for key in fit if key in test}
+        spread = {key: _spread(test[key]) for key in probes}
     gradients = _gradient_norms(model, train_batch, heading_weight) if train_batch is not None else {}
-    return Diagnosis(name, samples, norms, growth, degree_norms, attention, recorder.relu_sites(), gradients, probes)
+    return Diagnosis(name, samples, norms, growth, degree_norms, attention, recorder.relu_sites(), gradients, probes,
+                     spread)
+
+
+def _spread(rows: np.ndarray) -> float:
+    norm = float(np.linalg.norm(rows, axis=1).mean())
+    return float(np.linalg.norm(rows - rows.mean(0), axis=1).mean()) / norm if norm > 0 else 0.0

@@ -1,7 +1,8 @@
 """Linear probes: how much of a target a set of features explains, linearly, on held-out samples.
 
-A ridge regression (features standardised on the fitting samples, those constant there left out,
-the penalty chosen from a grid on the last fifth of them) is fitted on one set of samples and scored on another by the
+A ridge regression (features standardised on the fitting samples, those constant there left out
+and none scaled up past 100x the median feature's spread, the penalty chosen from a grid by
+5-fold cross-validation over contiguous blocks of them) is fitted on one set of samples and scored on another by the
 pooled R^2 over every output column: ``1 - sum of squared errors / sum of squares about the
 fitting mean``. A probe of 0 explains nothing beyond the mean; 1 explains everything."""
 
@@ -14,10 +15,12 @@ ALPHAS = (0.01, 0.1, 1.0, 10.0, 100.0, 1000.0, 10000.0)
 
 def _ridge(x: np.ndarray, y: np.ndarray, alpha: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     mean, scale = x.mean(0), x.std(0)
-    # a feature constant on the fitting samples carries nothing there; scaled up, the few samples
-    # where it is not would be extrapolated wildly, so it gets no weight
-    constant = scale < 1e-6
-    scale[constant] = np.inf
+    # a feature (nearly) constant on the fitting samples carries (almost) nothing there; scaled up
+    # to unit variance, the held-out samples where it is not would be extrapolated wildly, so no
+    # feature is scaled up beyond 100x the typical feature's spread, and a constant one gets no weight
+    varying = scale[scale >= 1e-6]
+    floor = 0.01 * float(np.median(varying)) if len(varying) else 1.0
+    scale = np.where(scale < 1e-6, np.inf, np.maximum(scale, floor))
     z = (x - mean) / scale
     y_mean = y.mean(0)
     gram = z.T @ z + alpha * np.eye(z.shape[1])
@@ -40,7 +43,17 @@ def probe_r2(x_fit: np.ndarray, y_fit: np.ndarray, x_test: np.ndarray, y_test: n
     x_test, y_test = np.asarray(x_test, np.float64), np.asarray(y_test, np.float64)
     if len(x_fit) < 10:
         raise ValueError(f"a probe needs at least 10 fitting samples, got {len(x_fit)}")
-    cut = len(x_fit) * 4 // 5
-    best = max(ALPHAS, key=lambda a: _r2(_ridge(x_fit[:cut], y_fit[:cut], a), x_fit[cut:], y_fit[cut:],
-                                         y_fit[:cut].mean(0)))
+    # the penalty by 5-fold cross-validation over contiguous blocks: the samples come in split
+    # order, so a block is mostly other drives than the rest, as the held-out samples are
+    blocks = np.array_split(np.arange(len(x_fit)), 5)
+
+    def cross_validated(alpha: float) -> float:
+        scores = []
+        for block in blocks:
+            rest = np.setdiff1d(np.arange(len(x_fit)), block)
+            scores.append(_r2(_ridge(x_fit[rest], y_fit[rest], alpha), x_fit[block], y_fit[block],
+                              y_fit[rest].mean(0)))
+        return float(np.mean(scores))
+
+    best = max(ALPHAS, key=cross_validated)
     return _r2(_ridge(x_fit, y_fit, best), x_test, y_test, y_fit.mean(0))

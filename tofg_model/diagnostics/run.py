@@ -78,9 +78,9 @@ def tables(d: Diagnosis) -> list[Table]:
             gradients.add_row(part, f"{value:.3g}")
         out.append(gradients)
     if d.probes:
-        probes = Table("features", "R^2 on held-out samples",
+        probes = Table("features", "R^2 on held-out samples", "spread across samples",
                        title="linear probes of the target's deviation from constant velocity")
         for key, value in d.probes.items():
-            probes.add_row(key, f"{value:.3f}")
+            probes.add_row(key, f"{value:.3f}", f"{d.spread[key]:.3f}")
         out.append(probes)
     return out
