@@ -357,15 +357,24 @@ def _plot(rows: tuple[ModelRow, ...], path: Path) -> Path | None:
     return path
 
 
-def _plot_curves(rows: tuple[ModelRow, ...], path: Path) -> Path | None:
+def _curve_figure(rows: tuple[ModelRow, ...]):
+    """(pyplot, figure, axes, colours, the top of the y range) for a picture of validation curves,
+    or None without matplotlib."""
     plt = pyplot()
     if plt is None:
         return None
     fig, ax = plt.subplots(figsize=(7.5, 4.5))
-    colours = plt.get_cmap("tab10")
     learned = [v for r in rows if not r.reference for c in r.curves.values() for v in c]
     floor = [r.curves["-"][0] for r in rows if r.model == FLOOR]
     top = 1.25 * max(learned + floor)  # a far-off reference (standing still) would flatten every curve
+    return plt, fig, ax, plt.get_cmap("tab10"), top
+
+
+def _plot_curves(rows: tuple[ModelRow, ...], path: Path) -> Path | None:
+    figure = _curve_figure(rows)
+    if figure is None:
+        return None
+    plt, fig, ax, colours, top = figure
     for i, r in enumerate(rows):
         if r.reference:
             value = r.curves["-"][0]
@@ -395,13 +404,10 @@ def _plot_curves(rows: tuple[ModelRow, ...], path: Path) -> Path | None:
 def _plot_compute(rows: tuple[ModelRow, ...], path: Path) -> Path | None:
     """Validation ADE against training wall seconds, every run of every model on one picture: which
     model is best for a given time on this machine."""
-    plt = pyplot()
-    if plt is None:
+    figure = _curve_figure(rows)
+    if figure is None:
         return None
-    fig, ax = plt.subplots(figsize=(7.5, 4.5))
-    colours = plt.get_cmap("tab10")
-    learned = [v for r in rows if not r.reference for c in r.curves.values() for v in c]
-    top = 1.25 * max(learned + [r.curves["-"][0] for r in rows if r.model == FLOOR])
+    plt, fig, ax, colours, top = figure
     for i, r in enumerate(rows):
         if r.reference:
             if r.curves["-"][0] <= top:
