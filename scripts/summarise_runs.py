@@ -40,7 +40,6 @@ def main() -> None:
         name, values = item.split("=", 1)
         references[name] = tuple(float(v) for v in values.split(","))
     best_ade = min(v[1] for v in references.values()) if references else float("nan")
-    best_fde = min(v[2] for v in references.values()) if references else float("nan")
     lines = ["| model | seeds | validation ADE per epoch (mean over seeds) | test ADE (m) | test FDE (m) | "
              "test ADE margin over the best reference, per seed |", "|---|---|---|---|---|---|"]
     curves = {}

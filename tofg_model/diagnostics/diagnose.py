@@ -148,7 +148,7 @@ class _Features:
         if self.name == "tofg-gat":
             self._add("ego TOFG nodes, current frame",
                       _mean_rows(batch.x.index_select(0, batch.ego_nodes), batch.ego_batch, batch.num_samples))
-            self._add("ego TOFG nodes, every frame", _ego_nodes_every_frame(batch, 5))
+            self._add("ego TOFG nodes, every frame", _ego_nodes_every_frame(batch, self.model.config.history_frames))
 
     def remove(self) -> None:
         for handle in self._handles:
