@@ -23,12 +23,12 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from tofg_data.tofg.sample import FEATURE
 from tofg_model.data.batch import TofgBatch, first_rows
 from tofg_model.diagnostics.activations import ActivationRecorder, ReluSite
 from tofg_model.diagnostics.probes import probe_r2
 from tofg_model.models.prior import history_prior
-from tofg_model.models.tofg_gat import node_frames
+from tofg_model.models.graph_layer import segment_mean
+from tofg_model.models.tofg_gat import ego_frame_rows
 from tofg_model.objective import TrainingObjective
 
 # the module each model's trajectory head reads from (its input is "what the decoder reads")
@@ -93,18 +93,11 @@ def _ego_history(batch: TofgBatch) -> Tensor:
     return torch.cat([history.flatten(1), batch.agent_valid.index_select(0, rows).to(history.dtype)], 1)
 
 
-def _mean_rows(values: Tensor, owner: Tensor, samples: int) -> Tensor:
-    summed = values.new_zeros((samples, values.shape[1])).index_add(0, owner, values)
-    counts = torch.bincount(owner, minlength=samples).clamp(min=1).to(values.dtype)
-    return summed / counts[:, None]
-
-
 def _ego_nodes_every_frame(batch: TofgBatch, frames: int) -> Tensor:
     """Per sample, the mean raw features of the nodes the ego occupies in each frame, oldest first,
     concatenated (B, frames * features)."""
-    rows = torch.nonzero(batch.x[:, FEATURE["occupant_is_ego"]] > 0.5).squeeze(1)
-    slot = batch.batch.index_select(0, rows) * frames + node_frames(batch, frames).index_select(0, rows)
-    return _mean_rows(batch.x.index_select(0, rows), slot, batch.num_samples * frames).view(batch.num_samples, -1)
+    rows, slot = ego_frame_rows(batch, frames)
+    return segment_mean(batch.x.index_select(0, rows), slot, batch.num_samples * frames).view(batch.num_samples, -1)
 
 
 class _Features:
@@ -136,7 +129,7 @@ class _Features:
         def hook(module: nn.Module, args: tuple, out: Tensor) -> None:
             batch = self._batch
             self.last_nodes = out.detach()  # the last stage's: the node embeddings the attention reads
-            h_ego = _mean_rows(out.index_select(0, batch.ego_nodes), batch.ego_batch, batch.num_samples)
+            h_ego = segment_mean(out.index_select(0, batch.ego_nodes), batch.ego_batch, batch.num_samples)
             self._add(f"h_ego after {stage}", h_ego)
         return hook
 
@@ -147,7 +140,7 @@ class _Features:
         self._add("ego agent_history", _ego_history(batch))
         if self.name == "tofg-gat":
             self._add("ego TOFG nodes, current frame",
-                      _mean_rows(batch.x.index_select(0, batch.ego_nodes), batch.ego_batch, batch.num_samples))
+                      segment_mean(batch.x.index_select(0, batch.ego_nodes), batch.ego_batch, batch.num_samples))
             self._add("ego TOFG nodes, every frame", _ego_nodes_every_frame(batch, self.model.config.history_frames))
 
     def remove(self) -> None:

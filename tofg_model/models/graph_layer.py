@@ -15,7 +15,7 @@ phi = LayerNorm + ReLU, in two forms that compute the same function:
 Edges are directed, ``edge_index[0]`` = src = j, ``edge_index[1]`` = dst = i (messages flow into dst).
 Aggregation is ``scatter_add`` over rows (``sum_rows``): deterministic on CPU, and there 2-5x faster
 than ``index_add`` for (E, D) messages (measured on torch 2.13). Also here: ``segment_softmax``, the softmax
-over groups of rows used by the model's cross-attention.
+over groups of rows used by the model's cross-attention, and ``segment_mean``, the mean over groups of rows.
 """
 
 from __future__ import annotations
@@ -51,6 +51,14 @@ def segment_softmax(logits: Tensor, segment: Tensor, num_segments: int) -> Tenso
     weights = torch.exp(logits - peak[segment])
     total = logits.new_zeros((num_segments, columns)).index_add(0, segment, weights)
     return weights / total[segment]
+
+
+def segment_mean(rows: Tensor, segment: Tensor, num_segments: int) -> Tensor:
+    """The mean of the ``rows`` (R, D) sharing a ``segment`` id (R,), (num_segments, D); 0 for a
+    segment without rows."""
+    summed = rows.new_zeros((num_segments, rows.shape[1])).index_add(0, segment, rows)
+    counts = torch.bincount(segment, minlength=num_segments).clamp(min=1).to(rows.dtype)
+    return summed / counts[:, None]
 
 
 def sum_rows(out: Tensor, index: Tensor, rows: Tensor) -> Tensor:

@@ -19,7 +19,7 @@ from tofg_model.data.batch import TofgBatch
 from tofg_model.models import parameters_by_part
 from tofg_model.models.model_config import ModelConfig
 from tofg_model.models.graph_layer import (AGGREGATIONS, EDGE_KERNELS, GRAPH_IMPLS, TofgGraphLayer, group_edges,
-                                           segment_softmax, use_fused_kernel)
+                                           segment_mean, segment_softmax, use_fused_kernel)
 from tofg_model.models.prior import check_output, tofg_prior, trajectory, zero_
 
 
@@ -78,7 +78,8 @@ class TofgGatConfig(ModelConfig):
 
     def __post_init__(self) -> None:
         counts = ("hidden", "embed_layers", "embed_hidden", "graph_layers", "heads", "decoder_layers",
-                  "decoder_hidden", "future_steps", "history_frames") + (("edge_chunk",) if self.edge_chunk is not None else ())
+                  "decoder_hidden", "future_steps", "history_frames")
+        counts += ("edge_chunk",) if self.edge_chunk is not None else ()
         for name in counts:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
@@ -110,8 +111,7 @@ LITERAL_TOFG_GAT = {"aggregation": "sum", "message_init": "default", "attention_
                     "decoder_input": "attention", "ego_history": False}
 
 # the literal form with 256-wide inner layers in the embedding and decoder MLPs, 128 everywhere
-# else: 541,732 parameters,
-# the paper's "542K" (README.md in this folder has the arithmetic)
+# else: 541,732 parameters, the paper's "542K" (README.md in this folder has the arithmetic)
 PAPER_542K = TofgGatConfig(embed_hidden=256, decoder_hidden=256, **LITERAL_TOFG_GAT)
 
 
@@ -124,6 +124,15 @@ def node_frames(batch: TofgBatch, frames: int) -> Tensor:
     _, inverse = torch.unique(key, return_inverse=True)  # ascending: by sample, then by time
     first = inverse.new_full((batch.num_samples,), len(key)).scatter_reduce(0, batch.batch, inverse, "amin")
     return (inverse - first.index_select(0, batch.batch)).clamp(max=frames - 1)
+
+
+def ego_frame_rows(batch: TofgBatch, frames: int) -> tuple[Tensor, Tensor]:
+    """The rows of the nodes the ego occupies in any frame (``occupant_is_ego``), and for each its
+    (sample, frame) slot, ``sample * frames + frame``: a ``segment_mean`` over the slots gives the
+    ego's nodes per frame, (B * frames, D)."""
+    rows = torch.nonzero(batch.x[:, FEATURE["occupant_is_ego"]] > 0.5).squeeze(1)
+    slot = batch.batch.index_select(0, rows) * frames + node_frames(batch, frames).index_select(0, rows)
+    return rows, slot
 
 
 def mlp(sizes: list[int]) -> nn.Sequential:
@@ -208,9 +217,9 @@ class TofgGat(nn.Module):
         """Per sample the mean embedding of the ego's current-frame nodes, or the learned
         ``no_ego_query`` where it has none; (B, hidden)."""
         samples = batch.num_samples
-        counts = torch.bincount(batch.ego_batch, minlength=samples).to(h.dtype)[:, None]
-        summed = h.new_zeros((samples, h.shape[1])).index_add(0, batch.ego_batch, h.index_select(0, batch.ego_nodes))
-        return torch.where(counts > 0, summed / counts.clamp(min=1), self.no_ego_query.expand(samples, -1))
+        has_ego = torch.bincount(batch.ego_batch, minlength=samples)[:, None] > 0
+        mean = segment_mean(h.index_select(0, batch.ego_nodes), batch.ego_batch, samples)
+        return torch.where(has_ego, mean, self.no_ego_query.expand(samples, -1))
 
     def ego_embedding(self, h: Tensor, batch: TofgBatch) -> Tensor:
         """h_ego (B, hidden): ``ego_query``, plus with ``ego_history`` the projection of the ego's
@@ -219,11 +228,9 @@ class TofgGat(nn.Module):
         if self.ego_history is None:
             return h_ego
         frames, samples = self.config.history_frames, batch.num_samples
-        rows = torch.nonzero(batch.x[:, FEATURE["occupant_is_ego"]] > 0.5).squeeze(1)
-        slot = batch.batch.index_select(0, rows) * frames + node_frames(batch, frames).index_select(0, rows)
-        summed = h.new_zeros((samples * frames, h.shape[1])).index_add(0, slot, h.index_select(0, rows))
-        counts = torch.bincount(slot, minlength=samples * frames).clamp(min=1).to(h.dtype)[:, None]
-        return h_ego + self.ego_history((summed / counts).view(samples, -1))
+        rows, slot = ego_frame_rows(batch, frames)
+        per_frame = segment_mean(h.index_select(0, rows), slot, samples * frames)
+        return h_ego + self.ego_history(per_frame.view(samples, -1))
 
     def attention_inputs(self, h: Tensor, h_ego: Tensor) -> tuple[Tensor, Tensor]:
         """The query (B, hidden) and the nodes (N, hidden) the cross-attention reads: h_ego and h,
