@@ -486,8 +486,8 @@ def breakdown(
             saved = load_checkpoint(path)
             check_shards(saved, shard_set.location, shard_set.manifest)
             models[f"{saved['model']['name']} ({path.parent.name})"] = model_from_checkpoint(saved)
-    models.update({name: build_model(name) for name in names})
-    lines = markdown(run_breakdown(models, shards, split), list(models))
+        models.update({name: build_model(name) for name in names})
+        lines = markdown(run_breakdown(models, shard_set, split), list(models))
     console.print("\n".join(lines), markup=False)
     if out is not None:
         write_text_atomic(out, "\n".join(lines) + "\n")

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from pathlib import Path
+from itertools import islice
 
 import numpy as np
 import torch
@@ -65,20 +65,19 @@ def _predict(model: nn.Module, batch) -> torch.Tensor:
     return model(batch)
 
 
-def breakdown(models: Mapping[str, nn.Module], shards: str | Path, split: str = "test",
+def breakdown(models: Mapping[str, nn.Module], shard_set: ShardSet, split: str = "test",
               batch_size: int = 16) -> list[Group]:
-    """Each model's mean ADE / FDE per group of every axis on ``split`` (every sample once)."""
+    """Each model's mean ADE / FDE per group of every axis on ``split`` of the open ``shard_set``
+    (every sample once, streamed a batch at a time)."""
+    if split not in shard_set.splits or shard_set.__len__(split) == 0:
+        raise ValueError(f"{shard_set.location} has no samples in split {split!r}")
     errors: dict[str, dict[str, list[np.ndarray]]] = {label: {"ade": [], "fde": []} for label in models}
     targets, speeds, kinds = [], [], []
     for model in models.values():
         model.eval()
-    with ShardSet.open(shards) as shard_set:
-        if split not in shard_set.splits or shard_set.__len__(split) == 0:
-            raise ValueError(f"{shard_set.location} has no samples in split {split!r}")
-        rows = list(shard_set.samples(split, transform=materialiser(shard_set.manifest.config)))
+    samples = iter(shard_set.samples(split, transform=materialiser(shard_set.manifest.config)))
     with torch.inference_mode():
-        for lo in range(0, len(rows), batch_size):
-            chunk = rows[lo:lo + batch_size]
+        while chunk := list(islice(samples, batch_size)):
             batch = collate(chunk)
             kinds += [decode_provenance(s["provenance"]).get("kind", "") for s in chunk]
             targets.append(batch.target.double().numpy())
