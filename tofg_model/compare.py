@@ -330,9 +330,12 @@ def _integer_ticks():
     return MaxNLocator(integer=True)
 
 
-def _save(fig, path: Path) -> Path:
+def _save(plt, fig, path: Path) -> Path:
+    """Lay ``fig`` out, write it to ``path`` atomically as PNG and close it."""
+    fig.tight_layout()
     with atomic_output(path) as tmp:
         fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
     return path
 
 
@@ -351,10 +354,7 @@ def _plot(rows: tuple[ModelRow, ...], path: Path) -> Path | None:
         ax.set_xticks(range(len(rows)), [r.model for r in rows], rotation=30, ha="right", fontsize=8)
         ax.set_title(f"{key.upper()} ({UNITS[key]})")
     fig.suptitle("hatched: reference predictors; bars: mean over seeds, whiskers: standard deviation", fontsize=9)
-    fig.tight_layout()
-    _save(fig, path)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def _curve_figure(rows: tuple[ModelRow, ...]):
@@ -395,10 +395,7 @@ def _plot_curves(rows: tuple[ModelRow, ...], path: Path) -> Path | None:
     ax.xaxis.set_major_locator(_integer_ticks())
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    _save(fig, path)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def _plot_compute(rows: tuple[ModelRow, ...], path: Path) -> Path | None:
@@ -421,7 +418,4 @@ def _plot_compute(rows: tuple[ModelRow, ...], path: Path) -> Path | None:
            title="validation ADE against training time (one line per seed)", ylim=(0, top))
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    _save(fig, path)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
