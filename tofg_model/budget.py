@@ -17,6 +17,7 @@ training settings below; any explicit flag overrides its field.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 # The valid range, both ends included, of each numeric training setting: TrainConfig checks its
@@ -35,6 +36,14 @@ SETTING_RANGES: dict[str, dict[str, float]] = {
     "buffer_size": {"min": 1, "max": 10**7},
     "patience": {"min": 0, "max": 100_000},
 }
+
+
+def out_of_range(name: str, value: float) -> str | None:
+    """Why ``value`` is not a valid ``name`` (a key of ``SETTING_RANGES``), or None if it is."""
+    bounds = SETTING_RANGES[name]
+    if math.isfinite(value) and bounds["min"] <= value <= bounds["max"]:
+        return None
+    return f"is {value!r}; it must be in [{bounds['min']:g}, {bounds['max']:g}]"
 
 
 @dataclass(frozen=True)

@@ -26,7 +26,6 @@ build is quick. Every failure is a ``CheckpointError`` naming the file.
 
 from __future__ import annotations
 
-import math
 import warnings
 import zipfile
 from pathlib import Path
@@ -38,7 +37,7 @@ from torch import nn
 from tofg_data.atomic_files import atomic_output
 from tofg_data.shards.manifest import Manifest
 from tofg_data.tofg.config import TofgConfig
-from tofg_model.budget import SETTING_RANGES
+from tofg_model.budget import out_of_range
 from tofg_model.models import build_model, edge_kernel
 from tofg_model.models.size import check_depths
 from tofg_model.models.tofg_gat import LITERAL_TOFG_GAT
@@ -153,10 +152,8 @@ def _check_settings(checkpoint: dict[str, Any], path: Path) -> None:
     except (TypeError, ValueError) as error:
         raise CheckpointError(f"{path}: data.tofg: {error}") from None
     for key in _LAYOUT["train_config"]:
-        value, bounds = checkpoint["train_config"][key], SETTING_RANGES[key]
-        if not (math.isfinite(value) and bounds["min"] <= value <= bounds["max"]):
-            raise CheckpointError(f"{path}: train_config.{key} is {value!r}; it must be in "
-                                  f"[{bounds['min']:g}, {bounds['max']:g}]")
+        if why := out_of_range(key, checkpoint["train_config"][key]):
+            raise CheckpointError(f"{path}: train_config.{key} {why}")
 
 
 def data_identity(location: str, manifest: Manifest) -> dict[str, Any]:

@@ -45,7 +45,7 @@ from tofg_data.atomic_files import atomic_output, json_text, write_text_atomic
 from tofg_data.output_folders import claim_folder
 from tofg_data.shards.shard_set import DEFAULT_CACHE_MAX_BYTES, ShardSet
 from tofg_data.tofg.factorised import training_problems
-from tofg_model.budget import SETTING_RANGES
+from tofg_model.budget import SETTING_RANGES, out_of_range
 from tofg_model.checkpoint import (bounded_model, check_model, check_shards, data_identity, load_checkpoint,
                                    load_weights, save_checkpoint)
 from tofg_model.data import ShardBatches, make_loader
@@ -102,11 +102,9 @@ class TrainConfig:
                 raise ValueError(f"training setting {f.name} is {value!r}, not {f.type}")
         if self.model not in MODELS:
             raise ValueError(f"unknown model {self.model!r}; choose one of {', '.join(sorted(MODELS))}")
-        for name, bounds in SETTING_RANGES.items():
-            value = getattr(self, name)
-            if not (math.isfinite(value) and bounds["min"] <= value <= bounds["max"]):
-                raise ValueError(f"training setting {name} is {value!r}; it must be in "
-                                 f"[{bounds['min']:g}, {bounds['max']:g}]")
+        for name in SETTING_RANGES:
+            if why := out_of_range(name, getattr(self, name)):
+                raise ValueError(f"training setting {name} {why}")
         try:  # before any shard is opened: a model config that cannot be built is refused at once
             check_model(self.model, self.model_config)
         except ValueError as exc:
