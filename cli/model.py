@@ -443,7 +443,9 @@ def diagnose(
 
     if (checkpoint is None) == (model is None):
         raise OptionError("--checkpoint, --model", "give a checkpoint or a model name, not both or neither")
-    config = json_object("--model-config", model_config) if model_config else None
+    config = None
+    if model_config:
+        config = _model_settings("--model-config", model, json_object("--model-config", model_config))
     result = diagnose_shards(shards, checkpoint=checkpoint, model=model, model_config=config, seed=seed, split=split,
                              fit_split=fit_split, samples=samples, fit_samples=fit_samples, batch_size=batch_size,
                              cache_dir=cache_dir, cache_max_bytes=cache_max_bytes(cache_max_gb))
