@@ -80,12 +80,14 @@ def test_parameter_counts_of_the_default_and_the_542k_configuration():
     default = parameter_breakdown(TofgGat(TofgGatConfig(**LITERAL_TOFG_GAT)))
     assert default == {"embed": embed, "graph": 4 * layer, "no_ego_query": 128, "attention": attention,
                        "decoder": decoder, "total": 354_212}
-    # the conditioned default adds the ego-history projection (5 frames x 128 -> 128) and three
-    # LayerNorms (nodes, query, decoder input)
+    # the conditioned default adds the ego-history projection (5 frames x 128 -> 128), three
+    # LayerNorms around the attention (nodes, query, decoder input) and one before each of the
+    # five hidden ReLUs of the embedding and decoder MLPs
     conditioned = parameter_breakdown(TofgGat())
     assert conditioned["ego_history"] == 5 * 128 * 128 + 128
     assert conditioned["node_norm"] == conditioned["query_norm"] == conditioned["decoder_norm"] == 2 * 128
-    assert conditioned["total"] == 354_212 + 5 * 128 * 128 + 128 + 3 * 2 * 128 == 437_028
+    assert conditioned["embed"] == embed + 3 * 2 * 128 and conditioned["decoder"] == decoder + 2 * 2 * 128
+    assert conditioned["total"] == 354_212 + 5 * 128 * 128 + 128 + 3 * 2 * 128 + 5 * 2 * 128 == 438_308
     wide = parameter_breakdown(TofgGat(PAPER_542K))
     assert wide["embed"] == 16 * 256 + 256 + 2 * (256 * 256 + 256) + 256 * 128 + 128 == 168_832
     assert wide["decoder"] == 128 * 256 + 256 + 256 * 256 + 256 + 256 * 36 + 36 == 108_068

@@ -30,7 +30,7 @@ DECODER_INPUTS = ("attention", "attention+ego")
 @dataclass(frozen=True)
 class TofgGatConfig(ModelConfig):
     """Widths and switches of TOFG-GAT. The widths are the paper read literally (every layer 128
-    wide); the conditioning defaults are the measured best form (README.md, Conditioning: 437,028
+    wide); the conditioning defaults are the measured best form (README.md, Conditioning: 438,308
     parameters), ``LITERAL_TOFG_GAT`` is eq. 1 and 2 as written (354,212) and ``PAPER_542K`` the
     literal form matching the paper's 542K."""
 
@@ -69,11 +69,14 @@ class TofgGatConfig(ModelConfig):
     # decoder's input. decoder_input: "attention" is the paper's (y_att alone), "attention+ego"
     # adds h_ego, the residual path of a Transformer attention layer. ego_history: h_ego also reads
     # the ego's nodes of every history frame (its own past, which the current frame's nodes lack).
+    # mlp_norm: a LayerNorm before every hidden ReLU of the embedding and decoder MLPs (eq. 1's
+    # phi), so that no step can push a whole hidden layer below zero for every sample.
     aggregation: str = "mean"
     message_init: str = "zero"
     attention_norm: bool = True
     decoder_input: str = "attention+ego"
     ego_history: bool = True
+    mlp_norm: bool = True
     history_frames: int = 5  # TOFG frames per sample (the spec's 1.5 s history), read by ego_history
 
     def __post_init__(self) -> None:
@@ -99,16 +102,16 @@ class TofgGatConfig(ModelConfig):
                               ("decoder_input", DECODER_INPUTS)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"TofgGatConfig.{name} must be one of {allowed}, got {getattr(self, name)!r}")
-        for name in ("attention_norm", "ego_history"):
+        for name in ("attention_norm", "ego_history", "mlp_norm"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"TofgGatConfig.{name} must be true or false, got {getattr(self, name)!r}")
 
 
 # the conditioning settings that read eq. 1 and eq. 2 as written (the form first built): a sum over
 # in-edges, default initialisation, no normalisation around the attention, the decoder reading y_att
-# alone, h_ego from the current frame only
+# alone, h_ego from the current frame only, plain ReLU MLPs
 LITERAL_TOFG_GAT = {"aggregation": "sum", "message_init": "default", "attention_norm": False,
-                    "decoder_input": "attention", "ego_history": False}
+                    "decoder_input": "attention", "ego_history": False, "mlp_norm": False}
 
 # the literal form with 256-wide inner layers in the embedding and decoder MLPs, 128 everywhere
 # else: 541,732 parameters, the paper's "542K" (README.md in this folder has the arithmetic)
@@ -135,12 +138,13 @@ def ego_frame_rows(batch: TofgBatch, frames: int) -> tuple[Tensor, Tensor]:
     return rows, slot
 
 
-def mlp(sizes: list[int]) -> nn.Sequential:
-    """Linear layers of these sizes with ReLU between them (none after the last)."""
+def mlp(sizes: list[int], norm: bool = False) -> nn.Sequential:
+    """Linear layers of these sizes with ReLU between them (none after the last), with ``norm`` a
+    LayerNorm before each ReLU."""
     layers: list[nn.Module] = []
     for i, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:])):
         if i:
-            layers.append(nn.ReLU())
+            layers += [nn.LayerNorm(n_in), nn.ReLU()] if norm else [nn.ReLU()]
         layers.append(nn.Linear(n_in, n_out))
     return nn.Sequential(*layers)
 
@@ -186,7 +190,8 @@ class TofgGat(nn.Module):
             scale[FEATURE[name]] = 1 / config.speed_scale_mps
         # derived from the config, so not part of the state dict
         self.register_buffer("feature_scale", scale, persistent=False)
-        self.embed = mlp([len(NODE_FEATURES)] + [config.embed_hidden] * (config.embed_layers - 1) + [d])
+        self.embed = mlp([len(NODE_FEATURES)] + [config.embed_hidden] * (config.embed_layers - 1) + [d],
+                         config.mlp_norm)
         self.graph = nn.ModuleList(
             TofgGraphLayer(d, len(EdgeType), config.edge_types, config.graph_impl, config.recompute_edges,
                            config.edge_chunk, config.edge_kernel, config.aggregation, config.message_init == "zero")
@@ -199,7 +204,8 @@ class TofgGat(nn.Module):
         self.query_norm = nn.LayerNorm(d) if config.attention_norm else None
         self.attention = EgoCrossAttention(d, config.heads)
         self.decoder_norm = nn.LayerNorm(d) if config.attention_norm else None
-        self.decoder = mlp([d] + [config.decoder_hidden] * (config.decoder_layers - 1) + [config.future_steps * 3])
+        self.decoder = mlp([d] + [config.decoder_hidden] * (config.decoder_layers - 1) + [config.future_steps * 3],
+                           config.mlp_norm)
         if config.output == "cv-residual":
             zero_(self.decoder[-1])
 
