@@ -109,6 +109,23 @@ def test_every_parameter_receives_a_gradient(samples):
         assert p.grad.abs().sum() > 0, name
 
 
+def test_ego_track_reads_the_egos_logged_history_and_only_with_the_switch(samples):
+    """ego_track: every parameter of its MLP gets a gradient, and moving the ego's logged history
+    (agent row 0) changes the prediction; without the switch the history is not read at all."""
+    batch = as_dtype(collate(samples[:2]))
+    moved = replace(batch, agent_history=batch.agent_history.clone())
+    first = torch.tensor([0, int((batch.agent_batch == 0).sum())])
+    moved.agent_history[first, :, 3] += 1.0  # the ego's vx in every history frame
+    with_track = tiny_model(ego_track=True)
+    imitation_loss(with_track(batch), batch.target).backward()
+    for name, p in with_track.ego_track.named_parameters():
+        assert p.grad is not None and p.grad.abs().sum() > 0, name
+    assert not torch.allclose(with_track(moved), with_track(batch))
+    without = tiny_model()
+    assert without.ego_track is None
+    assert torch.equal(without(moved), without(batch))
+
+
 def test_node_order_within_a_sample_does_not_change_the_output(samples):
     model = tiny_model(edge_types=True)
     base = model(as_dtype(collate(samples[:2])))

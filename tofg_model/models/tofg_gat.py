@@ -14,8 +14,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
-from tofg_data.tofg.sample import FEATURE, NODE_FEATURES, EdgeType
-from tofg_model.data.batch import TofgBatch
+from tofg_data.tofg.sample import AGENT_FEATURES, FEATURE, NODE_FEATURES, EdgeType
+from tofg_model.data.batch import TofgBatch, first_rows
 from tofg_model.models import parameters_by_part
 from tofg_model.models.model_config import ModelConfig
 from tofg_model.models.graph_layer import (AGGREGATIONS, EDGE_KERNELS, GRAPH_IMPLS, TofgGraphLayer, group_edges,
@@ -71,12 +71,16 @@ class TofgGatConfig(ModelConfig):
     # the ego's nodes of every history frame (its own past, which the current frame's nodes lack).
     # mlp_norm: a LayerNorm before every hidden ReLU of the embedding and decoder MLPs (eq. 1's
     # phi), so that no step can push a whole hidden layer below zero for every sample.
+    # ego_track (off: a departure from the TOFG as the only input): h_ego also reads an MLP of the
+    # ego's logged track (`agent_history`, what the baselines read), for where the TOFG's 1 m
+    # segments lose the ego's own past positions and speeds.
     aggregation: str = "mean"
     message_init: str = "zero"
     attention_norm: bool = True
     decoder_input: str = "attention+ego"
     ego_history: bool = True
     mlp_norm: bool = True
+    ego_track: bool = False
     history_frames: int = 5  # TOFG frames per sample (the spec's 1.5 s history), read by ego_history
 
     def __post_init__(self) -> None:
@@ -102,7 +106,7 @@ class TofgGatConfig(ModelConfig):
                               ("decoder_input", DECODER_INPUTS)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"TofgGatConfig.{name} must be one of {allowed}, got {getattr(self, name)!r}")
-        for name in ("attention_norm", "ego_history", "mlp_norm"):
+        for name in ("attention_norm", "ego_history", "mlp_norm", "ego_track"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"TofgGatConfig.{name} must be true or false, got {getattr(self, name)!r}")
 
@@ -200,6 +204,13 @@ class TofgGat(nn.Module):
         self.no_ego_query = nn.Parameter(torch.zeros(d))
         # the ego's nodes of each history frame, pooled per frame, concatenated, projected into h_ego
         self.ego_history = nn.Linear(config.history_frames * d, d) if config.ego_history else None
+        # the ego's track: per history frame its AGENT_FEATURES and a valid flag
+        track_in = config.history_frames * (len(AGENT_FEATURES) + 1)
+        self.ego_track = mlp([track_in, d, d], config.mlp_norm) if config.ego_track else None
+        track_scale = torch.ones(len(AGENT_FEATURES))
+        track_scale[[AGENT_FEATURES.index("x"), AGENT_FEATURES.index("y")]] = 1 / config.position_scale_m
+        track_scale[[AGENT_FEATURES.index("vx"), AGENT_FEATURES.index("vy")]] = 1 / config.speed_scale_mps
+        self.register_buffer("track_scale", track_scale, persistent=False)
         self.node_norm = nn.LayerNorm(d) if config.attention_norm else None
         self.query_norm = nn.LayerNorm(d) if config.attention_norm else None
         self.attention = EgoCrossAttention(d, config.heads)
@@ -231,12 +242,25 @@ class TofgGat(nn.Module):
         """h_ego (B, hidden): ``ego_query``, plus with ``ego_history`` the projection of the ego's
         nodes in each of the ``history_frames`` frames (mean per frame, 0 where it has none)."""
         h_ego = self.ego_query(h, batch)
-        if self.ego_history is None:
-            return h_ego
         frames, samples = self.config.history_frames, batch.num_samples
-        rows, slot = ego_frame_rows(batch, frames)
-        per_frame = segment_mean(h.index_select(0, rows), slot, samples * frames)
-        return h_ego + self.ego_history(per_frame.view(samples, -1))
+        if self.ego_history is not None:
+            rows, slot = ego_frame_rows(batch, frames)
+            per_frame = segment_mean(h.index_select(0, rows), slot, samples * frames)
+            h_ego = h_ego + self.ego_history(per_frame.view(samples, -1))
+        if self.ego_track is not None:
+            h_ego = h_ego + self.ego_track(self.track_features(batch))
+        return h_ego
+
+    def track_features(self, batch: TofgBatch) -> Tensor:
+        """The ego's ``agent_history`` rows (the first agent of each sample), scaled like the node
+        features, zero where not valid, with the valid flags: (B, history_frames * 8)."""
+        rows = first_rows(batch.agent_batch, batch.num_samples)
+        valid = batch.agent_valid.index_select(0, rows).to(batch.agent_history.dtype)
+        history = batch.agent_history.index_select(0, rows) * self.track_scale * valid[..., None]
+        if history.shape[1] != self.config.history_frames:
+            raise ValueError(f"TOFG-GAT ego_track: the samples carry {history.shape[1]} history frames, "
+                             f"the model reads history_frames={self.config.history_frames}")
+        return torch.cat([history.flatten(1), valid], 1)
 
     def attention_inputs(self, h: Tensor, h_ego: Tensor) -> tuple[Tensor, Tensor]:
         """The query (B, hidden) and the nodes (N, hidden) the cross-attention reads: h_ego and h,
