@@ -1,0 +1,142 @@
+"""The demo's two result tables, pinned: ``tofg-model compare`` (Table III) and ``tofg-model
+simulate`` (Table IV) on a tiny synthetic world give the same numbers as the golden files under
+``tests/golden/``, so that code which only moves (issue 24's layout) is shown to change nothing.
+
+What is compared: ``compare.json``'s rows and ``simulate.json``'s results and summary, every float
+rounded to 6 decimals, and ``compare.md`` / ``simulate.md``; wall times, latencies and the hardware
+line vary from run to run and machine to machine, so those keys are dropped and the digits of those
+table rows masked. Everything runs on one torch thread with fixed seeds, so it is deterministic.
+
+To regenerate the golden files (only right in a commit that changes these numbers on purpose, and
+says why; a move or a refactor must pass with the files as they are)::
+
+    TOFG_REGENERATE_GOLDEN=1 .venv/bin/python -m pytest -q tests/test_golden_tables.py
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from pathlib import Path
+from typing import Any
+
+import polars as pl
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from cli.model import app
+from tests.model.conftest import TINY_CONFIGS
+from tofg_data.build.run import BuildConfig, build_shards
+from tofg_data.mining.mine import MineConfig, mine, write_scenarios
+from tofg_data.tofg.config import preset
+
+GOLDEN = Path(__file__).resolve().parent / "golden"
+REGENERATE = os.environ.get("TOFG_REGENERATE_GOLDEN") == "1"
+MODELS = ("tofg-gat", "lanegcn")
+# keys whose values are times or the machine's name: they differ between runs of the same code
+TIMINGS = {"train_s_per_epoch", "inference_ms_per_sample", "elapsed", "wall_s", "build_s", "inference_s",
+           "hardware", "replan_latency_s", "simulated_s_per_wall_s"}
+# table rows (by a part of their text) whose numbers are times
+TIMED_ROWS = ("training s / epoch", "inference ms / sample", "per replan", "simulated s per wall s")
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="module")
+def world(exact_scenes, tmp_path_factory) -> tuple[Path, Path, Path]:
+    """(root, shards, scenarios): a dozen random anchors with splits dealt in turn, built into
+    fast-preset shards, and every random anchor of the world in the test split for closed loop."""
+    root = tmp_path_factory.mktemp("golden")
+    table = mine(exact_scenes, MineConfig(kind="random", spacing_s=3.0, seed=2)).scenarios
+    dealt = table.head(12).with_columns(
+        pl.Series("split", [("train", "train", "val", "test")[i % 4] for i in range(12)]))
+    write_scenarios(dealt, root / "dealt.parquet")
+    build_shards(exact_scenes, root / "dealt.parquet", root / "shards", BuildConfig(tofg=preset("fast")))
+    write_scenarios(table.with_columns(pl.lit("test").alias("split")), root / "random.parquet")
+    return root, root / "shards", root / "random.parquet"
+
+
+@pytest.fixture(scope="module")
+def compared(world) -> Path:
+    root, shards, _ = world
+    out = root / "compare"
+    result = CliRunner().invoke(app, ["compare", "--shards", str(shards), "--out", str(out),
+                                      "--models", ",".join(MODELS), "--budget", "smoke", "--epochs", "1",
+                                      "--seeds", "0", "--model-configs", json.dumps({m: TINY_CONFIGS[m] for m in MODELS}),
+                                      "--device", "cpu", "--cache-dir", str(root / "cache")])
+    assert result.exit_code == 0, result.output
+    return out
+
+
+@pytest.fixture(scope="module")
+def simulated(world, exact_scenes, compared) -> Path:
+    """The compare run's TOFG-GAT checkpoint beside the expert, constant velocity and IDM."""
+    root, _, scenarios = world
+    out = root / "simulate"
+    result = CliRunner().invoke(app, ["simulate", "--scenes", str(exact_scenes), "--scenarios", str(scenarios),
+                                      "--split", "test", "--checkpoint", str(compared / "runs/tofg-gat/seed-0/best.pt"),
+                                      "--planners", "expert,constant-velocity,idm", "--num", "2",
+                                      "--duration-s", "4", "--seed", "0", "--workers", "1", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    return out
+
+
+def _stable(value: Any, tmp: str) -> Any:
+    """``value`` without its timing keys, floats rounded, temporary paths replaced by ``<tmp>``."""
+    if isinstance(value, dict):
+        return {k: _stable(v, tmp) for k, v in value.items() if k not in TIMINGS}
+    if isinstance(value, list):
+        return [_stable(v, tmp) for v in value]
+    if isinstance(value, float):
+        return round(value, 6)
+    if isinstance(value, str):
+        return value.replace(tmp, "<tmp>")
+    return value
+
+
+def _stable_markdown(text: str, tmp: str) -> str:
+    """``text`` with temporary paths replaced and the digits of timing rows masked; the "Training"
+    and "Speed" tables and the TOFG-GAT time ratios are wall times too."""
+    lines, timed = [], False
+    for line in text.replace(tmp, "<tmp>").splitlines():
+        if line.startswith("## ") or line.startswith("TOFG-GAT relative"):
+            timed = line in ("## Training", "## Speed") or line.startswith("TOFG-GAT relative")
+        if timed or any(row in line for row in TIMED_ROWS):
+            line = re.sub(r"\d", "#", line)
+        lines.append(line)
+    return "\n".join(lines) + "\n"
+
+
+def _check(name: str, text: str) -> None:
+    path = GOLDEN / name
+    if REGENERATE:
+        GOLDEN.mkdir(exist_ok=True)
+        path.write_text(text, encoding="utf-8")
+    assert path.is_file(), f"{path} missing: TOFG_REGENERATE_GOLDEN=1 writes it"
+    assert text == path.read_text(encoding="utf-8"), f"{name} differs from the golden file"
+
+
+def _json(value: Any) -> str:
+    return json.dumps(value, indent=1, sort_keys=True) + "\n"
+
+
+def test_compare_gives_the_golden_table(world, compared) -> None:
+    tmp = str(world[0])
+    record = json.loads((compared / "compare.json").read_text(encoding="utf-8"))
+    _check("compare.json", _json(_stable({k: record[k] for k in ("split", "kinds", "rows", "table_i")}, tmp)))
+    _check("compare.md", _stable_markdown((compared / "compare.md").read_text(encoding="utf-8"), tmp))
+
+
+def test_simulate_gives_the_golden_table(world, simulated) -> None:
+    tmp = str(world[0])
+    record = json.loads((simulated / "simulate.json").read_text(encoding="utf-8"))
+    _check("simulate.json", _json(_stable({k: record[k] for k in ("planners", "results", "summary")}, tmp)))
+    _check("simulate.md", _stable_markdown((simulated / "simulate.md").read_text(encoding="utf-8"), tmp))
