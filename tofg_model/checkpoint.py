@@ -37,7 +37,7 @@ from torch import nn
 from tofg_data.atomic_files import atomic_output
 from tofg_data.shards.manifest import Manifest
 from tofg_data.tofg.config import TofgConfig
-from tofg_model.budget import out_of_range
+from tofg_model.setting_ranges import out_of_range
 from tofg_model.models import build_model, edge_kernel
 from tofg_model.models.size import check_depths
 from tofg_model.models.tofg_gat import LITERAL_TOFG_GAT

@@ -45,7 +45,7 @@ from tofg_data.atomic_files import atomic_output, json_text, write_text_atomic
 from tofg_data.output_folders import claim_folder
 from tofg_data.shards.shard_set import DEFAULT_CACHE_MAX_BYTES, ShardSet
 from tofg_data.tofg.factorised import training_problems
-from tofg_model.budget import SETTING_RANGES, out_of_range
+from tofg_model.setting_ranges import SETTING_RANGES, out_of_range
 from tofg_model.checkpoint import (bounded_model, check_model, check_shards, data_identity, load_checkpoint,
                                    load_weights, save_checkpoint)
 from tofg_model.data import ShardBatches, make_loader
