@@ -55,7 +55,7 @@ demo: $(STAMP)
 		--sample 0 --top 5 --out $(DEMO)/attention.png
 	$(VENV)/bin/tofg-model report $(DEMO)
 
-# the paper's Tables I, III and IV end to end on a synthetic world (tofg_model/reproduce.py); BUDGET=cpu|paper|smoke.
+# the paper's Tables I, III and IV end to end on a synthetic world (tofg_model/experiments/reproduce.py); BUDGET=cpu|paper|smoke.
 # Resumes when run again; RESULTS.md and its pictures land in results/<budget>/
 BUDGET ?= cpu
 reproduce: $(STAMP)

@@ -49,7 +49,7 @@ from tofg_model.data.batch import TofgBatch, collate
 from tofg_model.models import MODELS, build_model
 from tofg_model.models.edge_kernel import available, unavailable_reason
 from tofg_model.models.graph_layer import sum_rows
-from tofg_model.objective import TrainingObjective
+from tofg_model.training.objective import TrainingObjective
 
 # TOFG-GAT twice: the fused kernel where it applies (the default) and the torch form it replaces
 VARIANTS: dict[str, tuple[str, dict]] = {
@@ -113,7 +113,7 @@ def model_of(label: str, device: torch.device) -> torch.nn.Module:
 
 def train_step(model: torch.nn.Module, batch: TofgBatch) -> Callable[[], None]:
     objective = TrainingObjective(model, 1.0)
-    optimiser = torch.optim.Adam(model.parameters(), lr=1e-5, fused=True)  # as tofg_model/train.py
+    optimiser = torch.optim.Adam(model.parameters(), lr=1e-5, fused=True)  # as tofg_model/training/train.py
 
     def step() -> None:
         loss = objective(batch)

@@ -22,7 +22,7 @@ from tofg_data.tofg.config import PRESETS
 from tofg_data.tofg.scenario_samples import ScenarioSampler
 from tofg_model.data.batch import collate
 from tofg_model.models import MODELS, build_model
-from tofg_model.objective import TrainingObjective
+from tofg_model.training.objective import TrainingObjective
 
 
 def main() -> None:

@@ -14,7 +14,7 @@ from rich.table import Table
 from cli.common import (CACHE_DIR_HELP, CACHE_MAX_GB, CACHE_MAX_GB_RANGE, CACHE_MAX_HELP, SEED_RANGE, WORKERS_MAX,
                         ErrorBoundary, OptionError, cache_max_bytes, int_list, json_object, png_path, print_error)
 from tofg_model.setting_ranges import SETTING_RANGES as TRAINING
-from tofg_model.budget import Budget, budget as named_budget
+from tofg_model.training.budget import Budget, budget as named_budget
 from tofg_model.simulation.config import MAX_DURATION_S
 
 console = Console()
@@ -27,7 +27,7 @@ app = typer.Typer(
     cls=ErrorBoundary,
 )
 BUDGET_HELP = ("Training budget: paper (Adam lr 1e-5, batch 3, 60 epochs), cpu (what a 2-core machine finishes; "
-               "tofg_model/budget.py), converge (cpu's settings until the validation loss stops improving) or "
+               "tofg_model/training/budget.py), converge (cpu's settings until the validation loss stops improving) or "
                "smoke (tests); explicit flags override its fields.")
 
 
@@ -112,7 +112,7 @@ def train(
     than $TOFG_MAX_SAMPLE_MB MiB (default 256) once materialised, and a model of more than 2^27
     parameters, are refused.
     """
-    from tofg_model.train import TrainingInterrupted, run_config, train as run_training
+    from tofg_model.training.train import TrainingInterrupted, run_config, train as run_training
 
     given: dict[str, Any] = {k: v for k, v in {
         "model": model, "epochs": epochs, "lr": lr, "batch_size": batch_size, "schedule": schedule,
@@ -213,8 +213,8 @@ def compare(
     over seeds, parameters, training time per epoch, inference time per sample, measured side by
     side), each model's margin over constant velocity and, on lane-change shards, Table I
     (LaneGCN's two orders); curves.png has every model's validation ADE per epoch."""
-    from tofg_model.compare import CompareConfig, compare as run_compare, parse_models
-    from tofg_model.train import TrainingInterrupted
+    from tofg_model.experiments.compare import CompareConfig, compare as run_compare, parse_models
+    from tofg_model.training.train import TrainingInterrupted
 
     overrides = {k: v for k, v in {"epochs": epochs, "lr": lr, "batch_size": batch_size, "schedule": schedule,
                                    "warmup_steps": warmup_steps, "grad_clip_norm": grad_clip_norm,
@@ -272,9 +272,9 @@ def attention(
     A2L (the ego's message to each lane node), L2A (each lane node's to the ego) and A2A (each
     agent's to the ego, its own included). --top lists the most attended rows over all frames.
     Definitions: tofg_model/models/README.md, "Attention maps". Other models are refused."""
-    from tofg_model.attention import CROSS, top_nodes
-    from tofg_model.attention_map import draw_attention
-    from tofg_model.attention_sample import sample_attention
+    from tofg_model.attention.weights import CROSS, top_nodes
+    from tofg_model.attention.picture import draw_attention
+    from tofg_model.attention.sample import sample_attention
     from tofg_model.pictures import MISSING
 
     png_path("--out", out)
@@ -325,7 +325,7 @@ def reproduce(
     planners in closed loop on random test drives, and write RESULTS.md (tables, margins over
     constant velocity, learning curves, the exact commands and their wall times). A rerun skips
     the stages that finished and resumes the one that did not."""
-    from tofg_model.reproduce import reproduce as run_reproduce
+    from tofg_model.experiments.reproduce import reproduce as run_reproduce
 
     path = run_reproduce(out, budget, results, workers, echo=console.print)
     console.print(f"written: {path}")
@@ -469,9 +469,9 @@ def breakdown(
 
     Groups every sample of --split by what the ego does (lane change or keeps its lane; standing
     or moving at t0; stops, slows down, steady or speeds up) and prints each model's mean errors
-    per group (tofg_model/breakdown.py defines the groups)."""
+    per group (tofg_model/experiments/breakdown.py defines the groups)."""
     from tofg_data.atomic_files import write_text_atomic
-    from tofg_model.breakdown import breakdown as run_breakdown, markdown
+    from tofg_model.experiments.breakdown import breakdown as run_breakdown, markdown
     from tofg_model.checkpoint import check_shards, load_checkpoint, model_from_checkpoint
     from tofg_model.models import REFERENCES, build_model
     from tofg_data.shards.shard_set import ShardSet
@@ -503,7 +503,7 @@ def report(
     """Write FOLDER/REPORT.md: its pictures, tables and the commands that made them.
 
     The commands come from FOLDER/COMMANDS.txt (make demo logs each stage there)."""
-    from tofg_model.report import write_report
+    from tofg_model.experiments.report import write_report
 
     console.print(f"written: {write_report(folder)}")
 

@@ -19,7 +19,7 @@ import numpy as np
 
 from tofg_data.atomic_files import write_text_atomic
 from tofg_model.pictures import pyplot
-from tofg_model.train import read_metrics
+from tofg_model.training.train import read_metrics
 
 
 def _runs(pattern: str) -> list[Path]:

@@ -16,7 +16,7 @@ from tofg_data.build.card import CARD_NAME, dataset_card
 from tofg_data.ingest.layout import read_marker
 from tofg_data.shards.manifest import read_manifest
 from tofg_data.synth.world_record import world_record_of
-from tofg_model.train import TrainConfig, train
+from tofg_model.training.train import TrainConfig, train
 from tests.conftest import EXACT
 from tests.shards.test_shard_set import Server
 

@@ -27,7 +27,7 @@ from tofg_data.tofg.factorised import training_problems
 from tofg_model.checkpoint import CheckpointError, bounded_model, check_model, load_checkpoint, save_checkpoint
 from tofg_model.models import MODELS, build_model
 from tofg_model.models.size import DEPTHS, MAX_DEPTH
-from tofg_model.train import TrainConfig
+from tofg_model.training.train import TrainConfig
 
 # what a stranger might write into a JSON field; 10**20 is the huge int, 1e20 the huge float
 BAD = (math.nan, math.inf, -math.inf, 1e20, 10**20, "a", {"x": 1})

@@ -12,12 +12,12 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.model import app
-from tests.model.test_dataset import world_sample, write_shard_set
+from tests.model.data.test_dataset import world_sample, write_shard_set
 from tests.shards.test_shard_set import Server
 from tofg_data.output_folders import MARKER
 from tofg_model import evaluate as evaluate_module
 from tofg_model.checkpoint import load_checkpoint
-from tofg_model.train import read_metrics
+from tofg_model.training.train import read_metrics
 
 TINY = {"hidden": 8, "embed_layers": 2, "embed_hidden": 8, "graph_layers": 1, "decoder_layers": 2,
         "decoder_hidden": 8}

@@ -20,7 +20,7 @@ from typer.testing import CliRunner
 
 from cli.data import app as data_app
 from cli.model import app as model_app
-from tests.model.test_dataset import FAST, world_sample
+from tests.model.data.test_dataset import FAST, world_sample
 from tests.shards import reseal
 from tests.tofg.builders import ours
 from tests.tofg.worlds import straight_lane_world

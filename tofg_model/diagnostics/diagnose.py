@@ -29,7 +29,7 @@ from tofg_model.diagnostics.probes import probe_r2
 from tofg_model.models.prior import history_prior
 from tofg_model.models.graph_layer import segment_mean
 from tofg_model.models.tofg_gat import ego_frame_rows
-from tofg_model.objective import TrainingObjective
+from tofg_model.training.objective import TrainingObjective
 
 # the module each model's trajectory head reads from (its input is "what the decoder reads")
 HEAD_MODULE = {"tofg-gat": "decoder", "lanegcn": "head", "lanegcn-a2a-first": "head", "hivt": "decoder_in",

@@ -296,7 +296,7 @@ class MmTransformer(nn.Module):
         return most_confident(*self.forward_modes(batch))
 
     def training_loss(self, batch: TofgBatch, heading_weight: float) -> Tensor:
-        """What it trains on (tofg_model.objective): the best proposal's imitation loss plus the
+        """What it trains on (tofg_model.training.objective): the best proposal's imitation loss plus the
         confidence cross-entropy towards it (``mode_loss``)."""
         return mode_loss(*self.forward_modes(batch), batch.target, heading_weight,
                          temperature_m=self.config.confidence_temperature_m,

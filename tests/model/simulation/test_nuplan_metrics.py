@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tests.simulation.worlds import STEPS, agents, drivable_area, ego_drive, merge, moving_vehicle, road
+from tests.model.simulation.worlds import STEPS, agents, drivable_area, ego_drive, merge, moving_vehicle, road
 from tofg_model.simulation.nuplan_metrics import NuplanMetricsConfig, nuplan_metrics, scenario_score
 from tofg_model.simulation.nuplan_metrics.boxes import ego_corners
 from tofg_model.simulation.nuplan_metrics.collisions import CollisionType, no_ego_at_fault_collisions

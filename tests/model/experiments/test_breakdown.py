@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from tofg_model.breakdown import sample_groups
+from tofg_model.experiments.breakdown import sample_groups
 
 
 def _straight(speeds_mps: list[float], y_end: float = 0.0) -> np.ndarray:

@@ -20,11 +20,11 @@ from typer.testing import CliRunner
 
 from cli.model import app
 from tests.model.test_checkpoint_safety import honest
-from tests.model.test_dataset import world_sample, write_shard_set
-from tofg_model import train as train_module
+from tests.model.data.test_dataset import world_sample, write_shard_set
+from tofg_model.training import train as train_module
 from tofg_model.checkpoint import save_checkpoint
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 TINY = {"hidden": 8, "embed_layers": 2, "embed_hidden": 8, "graph_layers": 1, "decoder_layers": 2,
         "decoder_hidden": 8}
 LAYOUT = {"train": [4, 4], "val": [3], "test": [3]}
@@ -126,7 +126,7 @@ def test_compare_says_how_to_continue_after_an_interrupt(shard_root, tmp_path, m
     def stopped(*args, **kwargs):
         raise train_module.TrainingInterrupted(tmp_path / "last.pt", 0, 2)
 
-    monkeypatch.setattr("tofg_model.compare.train", stopped)
+    monkeypatch.setattr("tofg_model.experiments.compare.train", stopped)
     result = CliRunner().invoke(app, ["compare", "--shards", str(shard_root), "--out", str(tmp_path / "report"),
                                       "--models", "tofg-gat", "--budget", "smoke", "--device", "cpu"])
     text = " ".join(result.output.split())

@@ -10,8 +10,8 @@ import torch
 from tofg_model.data.batch import collate
 from tofg_model.metrics import trajectory_errors
 from tofg_model.models import MODELS, build_model
-from tofg_model.objective import TrainingObjective
-from tofg_model.schedule import learning_rate
+from tofg_model.training.objective import TrainingObjective
+from tofg_model.training.schedule import learning_rate
 from tests.model.conftest import TINY_CONFIGS
 
 STEPS = 150

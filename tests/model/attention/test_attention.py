@@ -1,4 +1,4 @@
-"""The ego's attention (tofg_model/attention.py, ``tofg-model attention``): TOFG-GAT's weights sum to 1
+"""The ego's attention (tofg_model/attention/weights.py, ``tofg-model attention``): TOFG-GAT's weights sum to 1
 per head over all frames and equal a softmax recomputed here; LaneGCN's normalised message norms
 sum to 1 over exactly the ego's pairs of each stage; ``top_nodes`` ranks by weight; the command
 draws a PNG for TOFG-GAT and LaneGCN checkpoints, finds a sample by anchor token, and refuses a
@@ -16,9 +16,9 @@ from typer.testing import CliRunner
 
 from cli.model import app
 from tests.model.conftest import TINY_CONFIGS
-from tests.model.test_dataset import FAST, write_shard_set
+from tests.model.data.test_dataset import FAST, write_shard_set
 from tofg_data.tofg.sample import FEATURE, decode_provenance
-from tofg_model.attention import NoAttention, ego_attention, lanegcn_attention, tofg_gat_attention, top_nodes
+from tofg_model.attention.weights import NoAttention, ego_attention, lanegcn_attention, tofg_gat_attention, top_nodes
 from tofg_model.checkpoint import save_checkpoint
 from tofg_model.data import collate
 from tofg_model.models import build_model
@@ -162,7 +162,7 @@ def test_cli_refuses_a_model_without_attention_and_an_unknown_sample(shard_root,
 
 
 def test_the_picture_colours_by_rank_so_the_bulk_of_the_nodes_is_not_dark():
-    from tofg_model.attention_map import PERCENTILES, colour_scale, top_rows
+    from tofg_model.attention.picture import PERCENTILES, colour_scale, top_rows
 
     # a softmax over 5,000 nodes: weights spanning ten decades, most far below the heaviest
     logits = np.random.default_rng(0).normal(0.0, 4.0, 5000)

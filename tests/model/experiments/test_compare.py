@@ -14,7 +14,7 @@ from cli.model import app
 from tofg_data.build.run import BuildConfig, build_shards
 from tofg_data.mining.mine import MineConfig, mine, write_scenarios
 from tofg_data.tofg.config import preset
-from tofg_model.reproduce import commands, write_results
+from tofg_model.experiments.reproduce import commands, write_results
 from tests.model.conftest import TINY_CONFIGS
 
 

@@ -175,7 +175,7 @@ def write_results(out: Path, budget: str, results: Path) -> Path:
         f"{r.world_seed}); lane changes mined from geometry, {r.anchors_per_change} anchors per change every "
         f"{r.anchor_spacing_s:g} s from the crossing back; split 70/15/15 by log; the `{r.preset}` TOFG preset. "
         f"Samples: " + ", ".join(f"{k} {v:,}" for k, v in per_split.items()) + f". Training budget `{budget}` "
-        f"(`tofg_model/budget.py`). Wall time of the whole reproduction on this machine: {total_s / 60:.1f} minutes "
+        f"(`tofg_model/training/budget.py`). Wall time of the whole reproduction on this machine: {total_s / 60:.1f} minutes "
         f"(compare {stages['compare']['seconds'] / 60:.1f}).", "",
     ]
     # compare.md's headings one level down, under this file's title

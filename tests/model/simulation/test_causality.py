@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from tests.model.conftest import TINY_CONFIGS
-from tests.model.test_attention import save_run
-from tests.simulation.test_closed_loop import PROTOCOL, first_world, with_stopped_vehicle
+from tests.model.attention.test_attention import save_run
+from tests.model.simulation.test_closed_loop import PROTOCOL, first_world, with_stopped_vehicle
 from tofg_data.scenes.scene_log import SceneLog
 from tofg_model.models import MODELS
 from tofg_model.simulation.config import CorrectionConfig

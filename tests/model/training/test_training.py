@@ -17,21 +17,21 @@ import torch
 from typer.testing import CliRunner
 
 from cli.model import app
-from tests.model.test_dataset import FAST, world_sample, write_shard_set
+from tests.model.data.test_dataset import FAST, world_sample, write_shard_set
 from tofg_data.output_folders import MARKER
 from tofg_data.shards import ShardSet
 from tofg_data.tofg.config import preset
 from tofg_data.tofg.factorised import materialise
-from tofg_model import objective as objective_module
+from tofg_model.training import objective as objective_module
 from tofg_model.checkpoint import CheckpointError, IncompatibleShards, load_checkpoint, model_from_checkpoint
 from tofg_model.data import ShardBatches, collate
 from tofg_model.evaluate import evaluate_checkpoint
 from tofg_model.metrics import trajectory_errors
 from tofg_model.models import build_model
 from tofg_model.models.tofg_gat import LITERAL_TOFG_GAT
-from tofg_model.train import StopRequests, TrainConfig, TrainingInterrupted, train
+from tofg_model.training.train import StopRequests, TrainConfig, TrainingInterrupted, train
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 TINY = {"hidden": 8, "embed_layers": 2, "embed_hidden": 8, "graph_layers": 1, "decoder_layers": 2,
         "decoder_hidden": 8}
 LAYOUT = {"train": [4, 3, 4, 5], "val": [3, 2], "test": [3]}  # 16 / 5 / 3 samples
@@ -245,7 +245,7 @@ def test_shards_of_another_tofg_config_are_refused(shard_root, tmp_path):
 
 INTERRUPT_RANK_1 = """
 import os, signal, sys
-from tofg_model import objective
+from tofg_model.training import objective
 real = objective.imitation_loss
 calls = []
 def loss(*args, **kwargs):

@@ -8,7 +8,7 @@ import json
 from typer.testing import CliRunner
 
 from cli.model import app
-from tofg_model.reproduce import stage_names
+from tofg_model.experiments.reproduce import stage_names
 
 
 def test_smoke_reproduction_runs_end_to_end_and_resumes(tmp_path):

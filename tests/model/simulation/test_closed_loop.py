@@ -19,8 +19,8 @@ from typer.testing import CliRunner
 
 from cli.model import app
 from tests.model.conftest import TINY_CONFIGS
-from tests.model.test_attention import save_run
-from tests.model.test_dataset import FAST
+from tests.model.attention.test_attention import save_run
+from tests.model.data.test_dataset import FAST
 from tofg_data.nuplan.locations import LOCATIONS
 from tofg_data.scenes.scene_log import SceneLog
 from tofg_data.tofg.build import build_tofg

@@ -17,8 +17,8 @@ import numpy as np
 from tofg_data.nuplan.vehicle import EGO_REAR_AXLE_TO_CENTER_M
 from tofg_data.plots.tofg_sample import frame_nodes
 from tofg_data.tofg.sample import LANE_FEATURES
-from tofg_model.attention import CROSS, DEFINITIONS, Attention
-from tofg_model.attention_sample import SampleAttention
+from tofg_model.attention.weights import CROSS, DEFINITIONS, Attention
+from tofg_model.attention.sample import SampleAttention
 from tofg_model.pictures import pyplot
 
 CMAP = "viridis"

@@ -35,14 +35,14 @@ from tofg_data.output_folders import claim_folder
 from tofg_data.shards.shard_set import DEFAULT_CACHE_MAX_BYTES, ShardSet
 from tofg_data.tofg.factorised import materialiser
 from tofg_data.tofg.sample import decode_provenance
-from tofg_model.budget import BUDGETS
+from tofg_model.training.budget import BUDGETS
 from tofg_model.checkpoint import load_checkpoint, model_from_checkpoint
 from tofg_model.data.batch import TofgBatch, collate
 from tofg_model.evaluate import UNITS, EvalResult, evaluate_checkpoint, evaluate_reference
 from tofg_model.metrics import BEST_MODE_METRICS
 from tofg_model.models import MODELS, REFERENCES, build_model, count_parameters
 from tofg_model.pictures import pyplot
-from tofg_model.train import TrainConfig, read_metrics, train
+from tofg_model.training.train import TrainConfig, read_metrics, train
 
 PAPER_MODELS = ("tofg-gat", "lanegcn", "hivt", "mmtransformer")
 LANEGCN_ORDERS = ("lanegcn", "lanegcn-a2a-first")

@@ -10,7 +10,7 @@ import torch
 import torch.nn.functional as F
 
 from tests.model.conftest import randomise_zeroed_heads
-from tests.model.test_hivt import as_float64, check_prediction, hand_made_sample
+from tests.model.models.test_hivt import as_float64, check_prediction, hand_made_sample
 from tofg_model.data.batch import collate
 from tofg_model.loss import imitation_loss
 from tofg_model.models import count_parameters

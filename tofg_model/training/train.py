@@ -53,9 +53,9 @@ from tofg_model.distributed import Dist, start, stop
 from tofg_model.evaluate import EvalResult, evaluate_checkpoint, metrics_table, run_evaluation
 from tofg_model.metrics import METRICS
 from tofg_model.models import MODELS
-from tofg_model.objective import TrainingObjective
+from tofg_model.training.objective import TrainingObjective
 from tofg_model.pictures import MISSING, pyplot
-from tofg_model.schedule import SCHEDULES, learning_rate
+from tofg_model.training.schedule import SCHEDULES, learning_rate
 
 LAST, BEST, METRICS_FILE, PLOT = "last.pt", "best.pt", "metrics.jsonl", "loss.png"
 # the values of a metrics.jsonl line besides its epoch that are read back (the curves, compare's tables)

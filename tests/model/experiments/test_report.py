@@ -8,7 +8,7 @@ import json
 from typer.testing import CliRunner
 
 from cli.model import app
-from tofg_model.report import COMMANDS_NAME, REPORT_NAME
+from tofg_model.experiments.report import COMMANDS_NAME, REPORT_NAME
 
 
 def test_report_shows_what_the_folder_holds_and_the_commands(tmp_path):

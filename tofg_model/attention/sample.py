@@ -1,6 +1,6 @@
 """What one ``tofg-model attention`` call looks at: a checkpoint's model (loaded only through
 ``tofg_model.checkpoint``) run on one sample of a shard set, named by its index in a split or by
-its anchor token, and the ego's attention of that run (``tofg_model.attention``)."""
+its anchor token, and the ego's attention of that run (``tofg_model.attention.weights``)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import numpy as np
 from tofg_data.shards.shard_set import DEFAULT_CACHE_MAX_BYTES, ShardSet
 from tofg_data.tofg.factorised import materialiser
 from tofg_data.tofg.sample import decode_provenance
-from tofg_model.attention import Attention, check_supported, ego_attention
+from tofg_model.attention.weights import Attention, check_supported, ego_attention
 from tofg_model.checkpoint import check_shards, load_checkpoint, model_from_checkpoint
 from tofg_model.data import collate
 
@@ -26,7 +26,7 @@ class SampleAttention:
     index: int
     provenance: dict
     sample: dict[str, np.ndarray]  # materialised tensors
-    stages: dict[str, Attention]  # tofg_model.attention.ego_attention's, for this sample
+    stages: dict[str, Attention]  # tofg_model.attention.weights.ego_attention's, for this sample
 
 
 def find_sample(shard_set: ShardSet, split: str, ident: str) -> tuple[int, dict[str, np.ndarray]]:
