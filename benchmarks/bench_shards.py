@@ -23,7 +23,7 @@ import polars as pl
 import zstandard
 from bench_world import random_anchor_world
 
-from tofg_data.build.run import BuildConfig, build_shards
+from tofg_data.dataset.run import BuildConfig, build_shards
 from tofg_data.mining.mine import write_scenarios
 from tofg_data.shards.format import HEADER_SIZE, INDEX_ENTRY_SIZE, check_index, parse_header
 from tofg_data.shards.shard_set import ShardSet

@@ -24,7 +24,7 @@ import polars as pl
 import torch
 from bench_world import random_anchor_world
 
-from tofg_data.build.run import BuildConfig, build_shards
+from tofg_data.dataset.run import BuildConfig, build_shards
 from tofg_data.mining.mine import write_scenarios
 from tofg_data.shards.shard_set import ShardSet
 from tofg_data.tofg.config import preset

@@ -15,7 +15,7 @@ from rich.table import Table
 
 from cli.common import (CACHE_MAX_GB, CACHE_MAX_GB_RANGE, CACHE_MAX_HELP, SEED_RANGE, WORKERS_MAX, ErrorBoundary,
                         OptionError, cache_max_bytes, png_path)
-from tofg_data.build import MAX_SHARD_SIZE_MB
+from tofg_data.dataset import MAX_SHARD_SIZE_MB
 from tofg_data.nuplan.locations import LOCATIONS
 
 console = Console()
@@ -390,7 +390,7 @@ def build(
     run again skips the shards it finished. Samples that cannot be built are listed in the
     manifest with their reason, never dropped silently; the exit code is 1 if there are any.
     """
-    from tofg_data.build.run import BuildConfig, build_shards
+    from tofg_data.dataset.run import BuildConfig, build_shards
 
     config = _tofg_config(preset_name, config_file)
     build_config = BuildConfig(tofg=config, splits=tuple(s.strip() for s in splits.split(",") if s.strip()),
@@ -464,7 +464,7 @@ def inspect_cmd(
     Samples per split and kind, nodes and edges per sample, bytes per
     sample, the config and the sources it was built from. A local folder is read in place
     (nothing is written); a remote set is cached under ~/.cache/tofg/shards."""
-    from tofg_data.build.inspection import inspect_shards
+    from tofg_data.dataset.inspection import inspect_shards
 
     report = inspect_shards(shards, max_samples=max_samples, cache_max_bytes=cache_max_bytes(cache_max_gb))
     m = report.manifest
@@ -500,7 +500,7 @@ def card(
     From its manifest and samples: provenance, TOFG config and hash, counts per split and kind,
     node and edge statistics, bytes and checksums, versions, how to load it, licence, intended use
     and limitations. Publishing a folder with its card: tofg_data/shards/README.md, section 5a."""
-    from tofg_data.build.card import dataset_card, write_card
+    from tofg_data.dataset.card import dataset_card, write_card
 
     if out is None and "://" in shards:
         raise OptionError("--out", "required for a shard set at a URL")

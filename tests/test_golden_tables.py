@@ -28,7 +28,7 @@ from typer.testing import CliRunner
 
 from cli.model import app
 from tests.model.conftest import TINY_CONFIGS
-from tofg_data.build.run import BuildConfig, build_shards
+from tofg_data.dataset.run import BuildConfig, build_shards
 from tofg_data.mining.mine import MineConfig, mine, write_scenarios
 from tofg_data.tofg.config import preset
 

@@ -9,7 +9,7 @@ import re
 import tomllib
 from pathlib import Path
 
-from tofg_data.build.card import LICENSE_SPDX, _licence
+from tofg_data.dataset.card import LICENSE_SPDX, _licence
 
 REPO = Path(__file__).resolve().parents[1]
 # md5 of the Apache License 2.0 as apache.org publishes it (LICENSE-2.0.txt), from "Apache License"

@@ -24,7 +24,7 @@ from tests.model.data.test_dataset import FAST, world_sample
 from tests.shards import reseal
 from tests.tofg.builders import ours
 from tests.tofg.worlds import straight_lane_world
-from tofg_data.build.inspection import inspect_shards
+from tofg_data.dataset.inspection import inspect_shards
 from tofg_data.shards import (Manifest, ShardEntry, ShardFormatError, ShardSet, ShardWriter, verify_shards,
                               write_manifest)
 from tofg_data.shards.format import HEADER_SIZE, INDEX_DTYPE

@@ -11,7 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.model import app
-from tofg_data.build.run import BuildConfig, build_shards
+from tofg_data.dataset.run import BuildConfig, build_shards
 from tofg_data.mining.mine import MineConfig, mine, write_scenarios
 from tofg_data.tofg.config import preset
 from tofg_model.experiments.reproduce import commands, write_results

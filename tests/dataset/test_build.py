@@ -17,14 +17,14 @@ import polars as pl
 from typer.testing import CliRunner
 
 from cli.data import app
-from tofg_data.build.run import BuildConfig, build_shards
-from tofg_data.build.shard_job import BUILD_STATE
+from tofg_data.dataset.run import BuildConfig, build_shards
+from tofg_data.dataset.shard_job import BUILD_STATE
 from tofg_data.mining.mine import write_scenarios
 from tofg_data.shards.manifest import read_manifest
 from tofg_data.shards.shard_set import ShardSet
 from tofg_data.tofg.factorised import materialise
 from tofg_data.tofg.sample import TENSORS, decode_provenance
-from tests.build.conftest import FAST, SHARD_MB
+from tests.dataset.conftest import FAST, SHARD_MB
 
 
 def shard_files(root: Path) -> dict[str, bytes]:
@@ -83,7 +83,7 @@ def test_a_killed_build_resumes_to_the_same_bytes(exact_scenes, scenarios, tmp_p
     whole = tmp_path / "whole"
     build_shards(exact_scenes, scenarios, whole, config)
     out = tmp_path / "killed"
-    code = (f"from pathlib import Path\nfrom tofg_data.build.run import BuildConfig, build_shards\n"
+    code = (f"from pathlib import Path\nfrom tofg_data.dataset.run import BuildConfig, build_shards\n"
             f"from tofg_data.tofg.config import preset\n"
             f"build_shards(Path({str(exact_scenes)!r}), Path({str(scenarios)!r}), Path({str(out)!r}), "
             f"BuildConfig(tofg=preset('fast'), shard_size_mb={one_per_shard}))\n")

@@ -17,9 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
-from tofg_data.build import MAX_SHARD_SIZE_MB
-from tofg_data.build.plan import ShardPlan, plan_shards, read_scenarios
-from tofg_data.build.shard_job import (BUILD_STATE, SAMPLE_ERRORS, STORAGE, ShardJob, ShardResult, run_shard_job,
+from tofg_data.dataset import MAX_SHARD_SIZE_MB
+from tofg_data.dataset.plan import ShardPlan, plan_shards, read_scenarios
+from tofg_data.dataset.shard_job import (BUILD_STATE, SAMPLE_ERRORS, STORAGE, ShardJob, ShardResult, run_shard_job,
                                       stored_sample)
 from tofg_data.executors import make_executor
 from tofg_data.executors.progress import ProgressCallback, progress_queue

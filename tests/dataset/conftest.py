@@ -7,7 +7,7 @@ from pathlib import Path
 import polars as pl
 import pytest
 
-from tofg_data.build.run import BuildConfig, build_shards
+from tofg_data.dataset.run import BuildConfig, build_shards
 from tofg_data.mining.mine import MineConfig, mine, write_scenarios
 from tofg_data.tofg.config import preset
 

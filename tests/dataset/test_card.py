@@ -12,7 +12,7 @@ import torch
 from typer.testing import CliRunner
 
 from cli.data import app
-from tofg_data.build.card import CARD_NAME, dataset_card
+from tofg_data.dataset.card import CARD_NAME, dataset_card
 from tofg_data.ingest.layout import read_marker
 from tofg_data.shards.manifest import read_manifest
 from tofg_data.synth.world_record import world_record_of

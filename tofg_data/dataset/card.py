@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from tofg_data.atomic_files import json_text, write_text_atomic
-from tofg_data.build.inspection import InspectReport, SplitStats, inspect_shards
+from tofg_data.dataset.inspection import InspectReport, SplitStats, inspect_shards
 from tofg_data.ingest.layout import partition, read_marker, require_scenes
 from tofg_data.output_folders import MARKER, owned
 from tofg_data.shards.manifest import FORMAT_NAME, MANIFEST_NAME, Manifest
