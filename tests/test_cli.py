@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 from typer.testing import CliRunner
 
-from cli.data import app as data_app
-from cli.model import app as model_app
+from tofg_cli.data import app as data_app
+from tofg_cli.model import app as model_app
 
 runner = CliRunner()
 
@@ -42,7 +42,7 @@ def test_stats_names_a_broken_file(tmp_path):
     bad = tmp_path / "2021.01.01.00.00.00_veh-01_00000_00030.db"
     bad.write_bytes(b"not a database at all" * 100)
     result = runner.invoke(data_app, ["stats", str(bad)])
-    assert result.exit_code == 2 and bad.name in result.output  # a refused input file (cli/common.py, ERRORS)
+    assert result.exit_code == 2 and bad.name in result.output  # a refused input file (tofg_cli/common.py, ERRORS)
 
 
 def test_model_device_reports_torch_and_the_edge_kernel():

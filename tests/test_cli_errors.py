@@ -10,8 +10,8 @@ import threading
 import pytest
 from typer.testing import CliRunner
 
-from cli.data import app as data_app
-from cli.model import app as model_app
+from tofg_cli.data import app as data_app
+from tofg_cli.model import app as model_app
 
 runner = CliRunner()
 

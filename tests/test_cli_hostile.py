@@ -1,6 +1,6 @@
 """Issue 25 cases 10 to 12 and issue 24's CLI items, from the command line: what was accepted
 silently, what gave a traceback, and what said too little. Every error is one line on stderr
-naming the flag or the file, with the exit code cli/common.py's ERRORS gives its type."""
+naming the flag or the file, with the exit code tofg_cli/common.py's ERRORS gives its type."""
 
 from __future__ import annotations
 
@@ -17,9 +17,9 @@ import polars as pl
 import pytest
 from typer.testing import CliRunner
 
-from cli.common import ERRORS
-from cli.data import app as data_app
-from cli.model import app as model_app
+from tofg_cli.common import ERRORS
+from tofg_cli.data import app as data_app
+from tofg_cli.model import app as model_app
 from tests.model.test_hostile_shards import HONEST, with_tensor, write_set
 from tofg_data.shards.manifest import Manifest, write_manifest
 from tofg_data.tofg.factorised import MAX_SAMPLE_MB_ENV
@@ -57,9 +57,9 @@ def test_one_table_decides_every_exit_code(tmp_path):
 
 
 def test_python_dash_m_registers_every_command():
-    """Issue 24: the __main__ guard of cli/data.py ran the app before four commands were defined."""
-    for module, commands in (("cli.data", ("build", "verify", "inspect", "card")),
-                             ("cli.model", ("simulate", "report"))):
+    """Issue 24: the __main__ guard of tofg_cli/data.py ran the app before four commands were defined."""
+    for module, commands in (("tofg_cli.data", ("build", "verify", "inspect", "card")),
+                             ("tofg_cli.model", ("simulate", "report"))):
         done = subprocess.run([sys.executable, "-m", module, "--help"], cwd=REPO, capture_output=True, text=True,
                               timeout=120)
         assert done.returncode == 0 and all(f" {c} " in done.stdout for c in commands), done.stdout

@@ -14,8 +14,8 @@ import pytest
 import typer
 from typer.testing import CliRunner
 
-from cli.data import app as data_app
-from cli.model import app as model_app
+from tofg_cli.data import app as data_app
+from tofg_cli.model import app as model_app
 
 APPS = {"tofg-data": data_app, "tofg-model": model_app}
 VALUES = ("nan", "inf", "-inf", "-1", "0", "1e20", "a")

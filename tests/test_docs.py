@@ -134,7 +134,7 @@ def test_the_readme_layout_has_one_true_row_per_package():
             assert cells.group(1) not in rows, f"two rows for {cells.group(1)}"
             rows[cells.group(1)] = cells.group(2)
     packages = {f"{p.parent.relative_to(REPO)}/" for p in tracked(".py")
-                if p.parent.relative_to(REPO).parts[0] in ("tofg_data", "tofg_model", "cli")}
+                if p.parent.relative_to(REPO).parts[0] in ("tofg_data", "tofg_model", "tofg_cli")}
     assert not packages - rows.keys(), f"packages without a Layout row: {sorted(packages - rows.keys())}"
     for folder, row in rows.items():
         assert (REPO / folder).is_dir(), f"Layout names {folder}, which is not there"
@@ -147,8 +147,8 @@ def test_the_readme_layout_has_one_true_row_per_package():
 
 
 def test_the_readme_commands_list_every_command_of_both_clis():
-    from cli.data import app as data_app
-    from cli.model import app as model_app
+    from tofg_cli.data import app as data_app
+    from tofg_cli.model import app as model_app
 
     commands = readme_section("Commands")
     for program, app in (("tofg-data", data_app), ("tofg-model", model_app)):

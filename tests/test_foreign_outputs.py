@@ -8,8 +8,8 @@ from __future__ import annotations
 import pytest
 from typer.testing import CliRunner
 
-from cli.data import app as data_app
-from cli.model import app as model_app
+from tofg_cli.data import app as data_app
+from tofg_cli.model import app as model_app
 from tofg_data.dataset.card import write_card
 from tofg_data.output_folders import MARKER, ForeignFolderError, claim_folder, remove_owned_folder
 from tofg_model.experiments.reproduce import reproduce

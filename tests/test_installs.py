@@ -54,7 +54,7 @@ def run_cli(view: Path, gone: set[str], app: str, *args: str) -> subprocess.Comp
     program = (f"import importlib.util, sys\n"
                f"present = [n for n in {sorted(gone)!r} if importlib.util.find_spec(n) is not None]\n"
                f"assert not present, present\n"
-               f"from cli.{app} import app\n"
+               f"from tofg_cli.{app} import app\n"
                f"app(sys.argv[1:], prog_name='tofg-{app}')\n")
     env = {k: v for k, v in os.environ.items() if not k.startswith("PYTHON")}
     env["PYTHONPATH"] = f"{view}{os.pathsep}{REPO}"

@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from cli.data import app as data_app
+from tofg_cli.data import app as data_app
 
 BIN = Path(sys.executable).parent
 runner = CliRunner()

@@ -16,7 +16,7 @@ import numpy as np
 import polars as pl
 from typer.testing import CliRunner
 
-from cli.data import app
+from tofg_cli.data import app
 from tofg_data.dataset.run import BuildConfig, build_shards
 from tofg_data.dataset.shard_job import BUILD_STATE
 from tofg_data.mining.mine import write_scenarios

@@ -11,7 +11,7 @@ import polars as pl
 import torch
 from typer.testing import CliRunner
 
-from cli.data import app
+from tofg_cli.data import app
 from tofg_data.dataset.card import CARD_NAME, dataset_card
 from tofg_data.ingest.layout import read_marker
 from tofg_data.shards.manifest import read_manifest

@@ -19,7 +19,7 @@ import pyarrow.parquet as pq
 import pytest
 from typer.testing import CliRunner
 
-from cli.data import app
+from tofg_cli.data import app
 from tofg_data.ingest import layout
 from tofg_data.ingest import scene_schema as S
 from tofg_data.ingest.ingest_log import FAILED, OK, SKIPPED, STEPS
@@ -229,7 +229,7 @@ def test_a_killed_run_then_a_rerun_gives_the_files_of_an_uninterrupted_run(exact
     reference = tmp_path / "reference"
     ingest(logs, exact_world.maps, reference)
     killed = tmp_path / "killed"
-    cmd = [sys.executable, "-m", "cli.data", "ingest", *map(str, logs), "--maps", str(exact_world.maps),
+    cmd = [sys.executable, "-m", "tofg_cli.data", "ingest", *map(str, logs), "--maps", str(exact_world.maps),
            "--out", str(killed)]
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

@@ -7,7 +7,7 @@ import polars as pl
 import pytest
 from typer.testing import CliRunner
 
-from cli.data import app
+from tofg_cli.data import app
 from tofg_data.ingest.run import ingest
 from tofg_data.mining.mine import MineConfig, mine
 from tofg_data.synth.generate import LOGS_DIR, MAPS_DIR, SynthConfig, generate

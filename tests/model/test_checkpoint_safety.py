@@ -12,7 +12,7 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from cli.model import app
+from tofg_cli.model import app
 from tests.model.conftest import TINY_CONFIGS
 from tofg_model.checkpoint import (MAX_PARAMETERS, CheckpointError, bounded_model, load_checkpoint,
                                    model_from_checkpoint, save_checkpoint)

@@ -17,8 +17,8 @@ from collections.abc import Callable
 import pytest
 from typer.testing import CliRunner
 
-from cli.data import app as data_app
-from cli.model import app as model_app
+from tofg_cli.data import app as data_app
+from tofg_cli.model import app as model_app
 from tests.model.conftest import TINY_CONFIGS
 from tests.model.test_checkpoint_safety import honest
 from tofg_data.shards.manifest import Manifest, ShardEntry

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from cli.model import app
+from tofg_cli.model import app
 from tests.model.data.test_dataset import world_sample, write_shard_set
 from tests.shards.test_shard_set import Server
 from tofg_data.output_folders import MARKER

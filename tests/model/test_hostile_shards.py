@@ -18,8 +18,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
-from cli.data import app as data_app
-from cli.model import app as model_app
+from tofg_cli.data import app as data_app
+from tofg_cli.model import app as model_app
 from tests.model.data.test_dataset import FAST, world_sample
 from tests.shards import reseal
 from tests.tofg.builders import ours
@@ -175,7 +175,7 @@ def test_cli_names_the_bad_sample_in_one_line(tmp_path):
                       (model_app, ["train", "--shards", str(root), "--out", str(tmp_path / "run"), "--budget",
                                    "smoke", "--workers", "1", "--device", "cpu"])):
         result = CliRunner().invoke(app, args)
-        # verify reports the set's problems (1); the others refuse the set as input (2): cli/common.py, ERRORS
+        # verify reports the set's problems (1); the others refuse the set as input (2): tofg_cli/common.py, ERRORS
         assert result.exit_code == (1 if args[0] == "verify" else 2), result.output
         assert "train/shard-00000.tofg: sample 1: tensor 'lights' has shape (4000, 4000)" in result.output
         assert "Traceback" not in result.output
@@ -264,7 +264,7 @@ def test_every_mutation_works_or_fails_with_one_named_error_in_bounded_memory(tm
             assert verified.ok, mutation
     for args in (["verify", str(root)], ["inspect", str(root)]):  # the commands themselves: no traceback
         peak, result = peak_bytes(lambda: CliRunner().invoke(data_app, args))
-        # verify reports problems (1); inspect refuses a set it cannot read (2): cli/common.py, ERRORS
+        # verify reports problems (1); inspect refuses a set it cannot read (2): tofg_cli/common.py, ERRORS
         assert peak < bound and result.exit_code in ((0, 1) if args[0] == "verify" else (0, 2)), (mutation, args,
                                                                                                    result.output)
         assert result.exception is None or isinstance(result.exception, SystemExit), (mutation, args, result.output)

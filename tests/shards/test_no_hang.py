@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from cli.data import app as data_app
+from tofg_cli.data import app as data_app
 from tests.shards import write_set
 from tofg_data.shards import ShardSet
 from tofg_data.shards.manifest import (DEADLINE_ENV, READ_TIMEOUT_ENV, Location, network_limits, redact_text,

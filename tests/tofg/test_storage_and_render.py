@@ -11,7 +11,7 @@ import polars as pl
 import pytest
 from typer.testing import CliRunner
 
-from cli.data import app
+from tofg_cli.data import app
 from tests.tofg.builders import ours
 from tests.tofg.worlds import Vehicle, straight_lane_world
 from tofg_data.mining.mine import MineConfig, mine, write_scenarios

@@ -14,7 +14,7 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from cli.model import app
+from tofg_cli.model import app
 from tests.model.conftest import TINY_CONFIGS
 from tests.model.data.test_dataset import FAST, write_shard_set
 from tofg_data.tofg.sample import FEATURE, decode_provenance

@@ -107,7 +107,7 @@ def test_diagnose_runs_on_every_model_with_probes_and_gradients(name, eight_samp
 def test_diagnose_and_breakdown_refuse_what_they_cannot_run(tmp_path):
     from typer.testing import CliRunner
 
-    from cli.model import app
+    from tofg_cli.model import app
 
     runner = CliRunner()
     both = runner.invoke(app, ["diagnose", "--shards", str(tmp_path), "--model", "tofg-gat", "--checkpoint",

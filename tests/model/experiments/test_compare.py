@@ -10,7 +10,7 @@ import polars as pl
 import pytest
 from typer.testing import CliRunner
 
-from cli.model import app
+from tofg_cli.model import app
 from tofg_data.dataset.run import BuildConfig, build_shards
 from tofg_data.mining.mine import MineConfig, mine, write_scenarios
 from tofg_data.tofg.config import preset

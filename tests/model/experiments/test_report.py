@@ -7,7 +7,7 @@ import json
 
 from typer.testing import CliRunner
 
-from cli.model import app
+from tofg_cli.model import app
 from tofg_model.experiments.report import COMMANDS_NAME, REPORT_NAME
 
 

@@ -7,7 +7,7 @@ import json
 
 from typer.testing import CliRunner
 
-from cli.model import app
+from tofg_cli.model import app
 from tofg_model.experiments.reproduce import stage_names
 
 

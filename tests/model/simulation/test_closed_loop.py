@@ -17,7 +17,7 @@ import shapely
 import torch
 from typer.testing import CliRunner
 
-from cli.model import app
+from tofg_cli.model import app
 from tests.model.conftest import TINY_CONFIGS
 from tests.model.attention.test_attention import save_run
 from tests.model.data.test_dataset import FAST

@@ -18,7 +18,7 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from cli.model import app
+from tofg_cli.model import app
 from tests.model.test_checkpoint_safety import honest
 from tests.model.data.test_dataset import world_sample, write_shard_set
 from tofg_model.training import train as train_module
@@ -139,7 +139,7 @@ def test_a_fused_edge_kernel_without_a_compiler_is_named(tmp_path):
     checkpoint["model"]["config"]["edge_kernel"] = "fused"
     save_checkpoint(tmp_path / "fused.pt", checkpoint)
     env = {**os.environ, "CC": "/nonexistent", "TOFG_KERNEL_DIR": str(tmp_path / "kernels")}
-    done = subprocess.run([sys.executable, "-m", "cli.model", "evaluate", "--shards", str(tmp_path),
+    done = subprocess.run([sys.executable, "-m", "tofg_cli.model", "evaluate", "--shards", str(tmp_path),
                            "--checkpoint", str(tmp_path / "fused.pt")], cwd=REPO, env=env, capture_output=True,
                           text=True, timeout=120)
     assert done.returncode == 2 and done.stderr.count("\n") == 1, done.stderr

@@ -16,7 +16,7 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from cli.model import app
+from tofg_cli.model import app
 from tests.model.data.test_dataset import FAST, world_sample, write_shard_set
 from tofg_data.output_folders import MARKER
 from tofg_data.shards import ShardSet
@@ -254,7 +254,7 @@ def loss(*args, **kwargs):
         os.kill(os.getpid(), signal.SIGTERM)
     return real(*args, **kwargs)
 objective.imitation_loss = loss
-from cli.model import app
+from tofg_cli.model import app
 app(["train", *sys.argv[1:]], prog_name="ranks")
 """
 

@@ -11,7 +11,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
-from cli.common import (CACHE_DIR_HELP, CACHE_MAX_GB, CACHE_MAX_GB_RANGE, CACHE_MAX_HELP, SEED_RANGE, WORKERS_MAX,
+from tofg_cli.common import (CACHE_DIR_HELP, CACHE_MAX_GB, CACHE_MAX_GB_RANGE, CACHE_MAX_HELP, SEED_RANGE, WORKERS_MAX,
                         ErrorBoundary, OptionError, cache_max_bytes, int_list, json_object, png_path, print_error)
 from tofg_model.setting_ranges import SETTING_RANGES as TRAINING
 from tofg_model.training.budget import Budget, budget as named_budget

@@ -13,7 +13,7 @@ from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn, T
 from rich.markup import escape
 from rich.table import Table
 
-from cli.common import (CACHE_MAX_GB, CACHE_MAX_GB_RANGE, CACHE_MAX_HELP, SEED_RANGE, WORKERS_MAX, ErrorBoundary,
+from tofg_cli.common import (CACHE_MAX_GB, CACHE_MAX_GB_RANGE, CACHE_MAX_HELP, SEED_RANGE, WORKERS_MAX, ErrorBoundary,
                         OptionError, cache_max_bytes, png_path)
 from tofg_data.dataset import MAX_SHARD_SIZE_MB
 from tofg_data.nuplan.locations import LOCATIONS
