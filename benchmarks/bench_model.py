@@ -48,7 +48,7 @@ from tofg_data.tofg.scenario_samples import ScenarioSampler
 from tofg_model.data.batch import TofgBatch, collate
 from tofg_model.models import MODELS, build_model
 from tofg_model.models.edge_kernel import available, unavailable_reason
-from tofg_model.models.graph_layer import sum_rows
+from tofg_model.models.ops import sum_rows
 from tofg_model.training.objective import TrainingObjective
 
 # TOFG-GAT twice: the fused kernel where it applies (the default) and the torch form it replaces

@@ -22,7 +22,7 @@ from tofg_data.tofg.config import PRESETS
 from tofg_data.tofg.scenario_samples import ScenarioSampler
 from tofg_model.data.batch import collate
 from tofg_model.models.edge_kernel import group_edges
-from tofg_model.models.graph_layer import segment_softmax, sum_rows
+from tofg_model.models.ops import segment_softmax, sum_rows
 
 try:
     import torch_geometric

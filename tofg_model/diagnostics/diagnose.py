@@ -27,7 +27,7 @@ from tofg_model.data.batch import TofgBatch, first_rows
 from tofg_model.diagnostics.activations import ActivationRecorder, ReluSite
 from tofg_model.diagnostics.probes import probe_r2
 from tofg_model.models.prior import history_prior
-from tofg_model.models.graph_layer import segment_mean
+from tofg_model.models.ops import segment_mean
 from tofg_model.models.tofg_gat import ego_frame_rows
 from tofg_model.training.objective import TrainingObjective
 

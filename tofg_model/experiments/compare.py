@@ -40,7 +40,8 @@ from tofg_model.checkpoint import load_checkpoint, model_from_checkpoint
 from tofg_model.data.batch import TofgBatch, collate
 from tofg_model.evaluate import UNITS, EvalResult, evaluate_checkpoint, evaluate_reference
 from tofg_model.metrics import BEST_MODE_METRICS
-from tofg_model.models import MODELS, REFERENCES, build_model, count_parameters
+from tofg_model.models import MODELS, REFERENCES, build_model
+from tofg_model.models.parameters import count_parameters
 from tofg_model.pictures import pyplot
 from tofg_model.training.train import TrainConfig, read_metrics, train
 

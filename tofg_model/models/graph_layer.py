@@ -14,8 +14,8 @@ phi = LayerNorm + ReLU, in two forms that compute the same function:
 
 Edges are directed, ``edge_index[0]`` = src = j, ``edge_index[1]`` = dst = i (messages flow into dst).
 Aggregation is ``scatter_add`` over rows (``sum_rows``): deterministic on CPU, and there 2-5x faster
-than ``index_add`` for (E, D) messages (measured on torch 2.13). Also here: ``segment_softmax``, the softmax
-over groups of rows used by the model's cross-attention, and ``segment_mean``, the mean over groups of rows.
+than ``index_add`` for (E, D) messages (measured on torch 2.13); it and the other tensor ops the models
+share are in ``ops.py``.
 """
 
 from __future__ import annotations
@@ -28,6 +28,7 @@ from torch import Tensor, nn
 
 from tofg_model.models import edge_kernel
 from tofg_model.models.edge_kernel import EdgeGroups, group_edges
+from tofg_model.models.ops import sum_rows
 
 GRAPH_IMPLS = ("optimised", "direct")
 EDGE_KERNELS = ("auto", "fused", "torch")
@@ -37,33 +38,6 @@ AGGREGATIONS = ("sum", "mean")
 # the torch form's edges per chunk when the config leaves it open: on CPU chunks of 8 MB stay in
 # cache and reuse heap memory (README.md); on a GPU each chunk costs kernel launches, so fewer, larger
 EDGE_CHUNK = {"cpu": 16384, "cuda": 1 << 20}
-
-
-def segment_softmax(logits: Tensor, segment: Tensor, num_segments: int) -> Tensor:
-    """Softmax of ``logits`` (R, H) over the rows sharing a ``segment`` id (R,), per column.
-
-    Shifted by the per-segment maximum (``scatter_reduce`` amax) for stability; the sums are
-    ``index_add``. No dense (segments x rows) mask is formed."""
-    columns = logits.shape[1]
-    index = segment[:, None].expand(-1, columns)
-    # the shift cancels in the ratio, so it needs no gradient
-    peak = logits.new_full((num_segments, columns), float("-inf")).scatter_reduce(0, index, logits.detach(), "amax")
-    weights = torch.exp(logits - peak[segment])
-    total = logits.new_zeros((num_segments, columns)).index_add(0, segment, weights)
-    return weights / total[segment]
-
-
-def segment_mean(rows: Tensor, segment: Tensor, num_segments: int) -> Tensor:
-    """The mean of the ``rows`` (R, D) sharing a ``segment`` id (R,), (num_segments, D); 0 for a
-    segment without rows."""
-    summed = rows.new_zeros((num_segments, rows.shape[1])).index_add(0, segment, rows)
-    counts = torch.bincount(segment, minlength=num_segments).clamp(min=1).to(rows.dtype)
-    return summed / counts[:, None]
-
-
-def sum_rows(out: Tensor, index: Tensor, rows: Tensor) -> Tensor:
-    """``out[index[e]] += rows[e]`` for every row e, in place (``out.index_add_(0, index, rows)``)."""
-    return out.scatter_add_(0, index[:, None].expand_as(rows), rows)
 
 
 def _pre_activation(a: Tensor, c: Tensor, type_table: Tensor | None, src: Tensor, dst: Tensor,

@@ -27,10 +27,10 @@ import torch
 from torch import Tensor, nn
 
 from tofg_model.data.batch import TofgBatch, first_rows
-from tofg_model.models import parameters_by_part
 from tofg_model.models.model_config import ModelConfig
 from tofg_model.models.prior import check_output, history_prior, trajectory, zero_
-from tofg_model.models.graph_layer import segment_softmax
+from tofg_model.models.ops import segment_softmax
+from tofg_model.models.parameters import parameters_by_part
 
 NAME = "hivt"
 

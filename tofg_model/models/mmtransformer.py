@@ -36,7 +36,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from tofg_model.data.batch import TofgBatch, first_rows
-from tofg_model.models import parameters_by_part
+from tofg_model.models.parameters import parameters_by_part
 from tofg_model.models.model_config import ModelConfig
 from tofg_model.loss import imitation_loss
 from tofg_model.metrics import most_confident, wrap_angle

@@ -16,10 +16,11 @@ from torch import Tensor, nn
 
 from tofg_data.tofg.sample import FEATURE, NODE_FEATURES, EdgeType
 from tofg_model.data.batch import TofgBatch
-from tofg_model.models import parameters_by_part
 from tofg_model.models.model_config import ModelConfig
 from tofg_model.models.graph_layer import (AGGREGATIONS, EDGE_KERNELS, GRAPH_IMPLS, TofgGraphLayer, group_edges,
-                                           segment_mean, segment_softmax, use_fused_kernel)
+                                           use_fused_kernel)
+from tofg_model.models.ops import mlp, segment_mean, segment_softmax
+from tofg_model.models.parameters import parameters_by_part
 from tofg_model.models.prior import check_output, tofg_prior, trajectory, zero_
 
 
@@ -136,17 +137,6 @@ def ego_frame_rows(batch: TofgBatch, frames: int) -> tuple[Tensor, Tensor]:
     rows = torch.nonzero(batch.x[:, FEATURE["occupant_is_ego"]] > 0.5).squeeze(1)
     slot = batch.batch.index_select(0, rows) * frames + node_frames(batch, frames).index_select(0, rows)
     return rows, slot
-
-
-def mlp(sizes: list[int], norm: bool = False) -> nn.Sequential:
-    """Linear layers of these sizes with ReLU between them (none after the last), with ``norm`` a
-    LayerNorm before each ReLU."""
-    layers: list[nn.Module] = []
-    for i, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:])):
-        if i:
-            layers += [nn.LayerNorm(n_in), nn.ReLU()] if norm else [nn.ReLU()]
-        layers.append(nn.Linear(n_in, n_out))
-    return nn.Sequential(*layers)
 
 
 class EgoCrossAttention(nn.Module):

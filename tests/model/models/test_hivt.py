@@ -15,7 +15,7 @@ import torch
 from tofg_data.tofg.sample import EdgeType
 from tofg_model.data.batch import TofgBatch, collate
 from tofg_model.loss import imitation_loss
-from tofg_model.models import count_parameters
+from tofg_model.models.parameters import count_parameters
 from tofg_model.models.hivt import NAME, Hivt, HivtConfig, parameter_breakdown, sample_pairs
 from tests.model.conftest import randomise_zeroed_heads
 

@@ -13,7 +13,7 @@ from tests.model.conftest import randomise_zeroed_heads
 from tests.model.models.test_hivt import as_float64, check_prediction, hand_made_sample
 from tofg_model.data.batch import collate
 from tofg_model.loss import imitation_loss
-from tofg_model.models import count_parameters
+from tofg_model.models.parameters import count_parameters
 from tofg_model.models.mmtransformer import (NAME, Attention, MmTransformer, MmTransformerConfig, mode_loss,
                                              pad_by_sample, parameter_breakdown, polylines)
 

@@ -13,7 +13,8 @@ import torch
 from tofg_data.tofg.sample import FEATURE
 from tofg_model.data.batch import collate
 from tofg_model.metrics import trajectory_errors
-from tofg_model.models import MODELS, REFERENCES, build_model, count_parameters
+from tofg_model.models import MODELS, REFERENCES, build_model
+from tofg_model.models.parameters import count_parameters
 from tofg_model.models.prior import history_prior, tofg_prior
 
 HISTORY_STEP_S = 0.375

@@ -16,8 +16,10 @@ import torch
 from tofg_data.tofg.sample import EdgeType
 from tofg_model.data.batch import TofgBatch, collate
 from tofg_model.loss import imitation_loss
-from tofg_model.models import MODELS, build_model, count_parameters
-from tofg_model.models.graph_layer import TofgGraphLayer, _EdgePhiSum, segment_softmax
+from tofg_model.models import MODELS, build_model
+from tofg_model.models.graph_layer import TofgGraphLayer, _EdgePhiSum
+from tofg_model.models.ops import segment_softmax
+from tofg_model.models.parameters import count_parameters
 from tofg_model.models.tofg_gat import LITERAL_TOFG_GAT, PAPER_542K, TofgGat, TofgGatConfig, parameter_breakdown
 from tests.model.conftest import randomise_zeroed_heads
 
