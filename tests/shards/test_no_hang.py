@@ -18,8 +18,8 @@ from typer.testing import CliRunner
 from tofg_cli.data import app as data_app
 from tests.shards import write_set
 from tofg_data.shards import ShardSet
-from tofg_data.shards.manifest import (DEADLINE_ENV, READ_TIMEOUT_ENV, Location, network_limits, redact_text,
-                                       redact_url, remote_error)
+from tofg_data.shards.remote import (DEADLINE_ENV, READ_TIMEOUT_ENV, Location, network_limits, redact_text, redact_url,
+                                     remote_error)
 from tofg_data.shards.verify import verify_shards
 
 runner = CliRunner()

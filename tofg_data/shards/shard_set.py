@@ -16,7 +16,8 @@ import numpy as np
 
 from tofg_data.atomic_files import atomic_output, json_text, write_text_atomic
 from tofg_data.shards.format import ShardFormatError, open_regular
-from tofg_data.shards.manifest import Location, Manifest, ShardEntry, read_manifest, remote_error
+from tofg_data.shards.manifest import Manifest, ShardEntry, read_manifest
+from tofg_data.shards.remote import Location, remote_error
 from tofg_data.shards.reader import ShardReader, Transform
 
 _CHUNK = 8 << 20

@@ -10,7 +10,8 @@ from pathlib import Path
 from typing import Any
 
 from tofg_data.shards.format import ShardFormatError
-from tofg_data.shards.manifest import MANIFEST_NAME, Location, Manifest, ShardEntry, read_manifest
+from tofg_data.shards.manifest import MANIFEST_NAME, Manifest, ShardEntry, read_manifest
+from tofg_data.shards.remote import Location
 from tofg_data.shards.reader import ShardReader, Transform
 from tofg_data.shards.shard_set import DEFAULT_CACHE_MAX_BYTES, download, local_shard_path, sha256_file
 
