@@ -1,4 +1,4 @@
-"""TOFG build speed: our builder against the straightforward reference (benchmarks/reference_tofg.py:
+"""TOFG build speed: our builder against the straightforward reference (tests/tofg/reference_tofg.py:
 per-segment shapely polygons and intersections) on the same scenarios, side by side in one run;
 samples per second per core at the `paper` and `fast` presets; node and edge counts; how the cost
 grows with the radius and the segment length.
@@ -14,6 +14,7 @@ whole-map work too).
 from __future__ import annotations
 
 import argparse
+import sys
 import tempfile
 import time
 from dataclasses import replace
@@ -21,12 +22,16 @@ from pathlib import Path
 
 import numpy as np
 from bench_world import random_anchor_world
-from reference_tofg import reference_build
 
 from tofg_data.scenes.scene_map import SceneMap
 from tofg_data.tofg.build import build_tofg
 from tofg_data.tofg.config import PRESETS, TofgConfig
 from tofg_data.tofg.scenario_samples import ScenarioSampler
+
+# the reference builder is the tests' oracle, imported by its one name; a script's sys.path holds
+# only the script's folder, so the repository root is added for it
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from tests.tofg.reference_tofg import reference_build  # noqa: E402
 
 
 def timed_builds(sampler: ScenarioSampler, rows: list[dict], reference: bool) -> tuple[float, list[dict]]:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from reference_tofg import reference_build
+from tests.tofg.reference_tofg import reference_build
 from tofg_data.tofg.build import build_tofg
 from tofg_data.tofg.static_map import build_static_map
 

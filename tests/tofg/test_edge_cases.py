@@ -1,5 +1,5 @@
 """Hand-built worlds with hand-derived answers, one per rule of docs/TOFG_SPEC.md §6-§10, each checked on
-both builders (ours and the independent reference of benchmarks/reference_tofg.py)."""
+both builders (ours and the independent reference of tests/tofg/reference_tofg.py)."""
 
 from __future__ import annotations
 

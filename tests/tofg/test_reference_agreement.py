@@ -1,5 +1,5 @@
 """The worked check of docs/TOFG_SPEC.md §9 on both builders, and our builder against the
-independent reference (benchmarks/reference_tofg.py) on synthetic logs, node for node and edge for
+independent reference (tests/tofg/reference_tofg.py) on synthetic logs, node for node and edge for
 edge (docs/TOFG_SPEC.md §10.13)."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from reference_tofg import reference_build
+from tests.tofg.reference_tofg import reference_build
 from tests.tofg.worlds import straight_lane_world
 from tofg_data.scenes.scene_log import SceneLog
 from tofg_data.scenes.scene_map import SceneMap

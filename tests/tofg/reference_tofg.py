@@ -11,7 +11,7 @@ Geometry of a sample is done in the ego frame at t0 (coordinates within ~100 m o
 areas and distances of small boxes near UTM coordinates (~4e6 m) would lose digits that the
 1e-6 m^2 overlap threshold needs.
 
-    from reference_tofg import reference_build  # benchmarks/ on sys.path, as for its siblings
+    from tests.tofg.reference_tofg import reference_build
     sample = reference_build(scene_map, log, anchor_frame, preset("fast"))
 """
 
