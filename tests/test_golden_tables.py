@@ -15,6 +15,7 @@ says why; a move or a refactor must pass with the files as they are)::
 
 from __future__ import annotations
 
+import difflib
 import json
 import os
 import re
@@ -121,7 +122,9 @@ def _check(name: str, text: str) -> None:
         GOLDEN.mkdir(exist_ok=True)
         path.write_text(text, encoding="utf-8")
     assert path.is_file(), f"{path} missing: TOFG_REGENERATE_GOLDEN=1 writes it"
-    assert text == path.read_text(encoding="utf-8"), f"{name} differs from the golden file"
+    golden = path.read_text(encoding="utf-8")
+    diff = "".join(list(difflib.unified_diff(golden.splitlines(True), text.splitlines(True), "golden", "now"))[:60])
+    assert text == golden, f"{name} differs from the golden file:\n{diff}"
 
 
 def _json(value: Any) -> str:

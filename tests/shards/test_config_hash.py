@@ -4,7 +4,7 @@ first written down, so that shards, checkpoints and caches built before still ma
 
 from __future__ import annotations
 
-from tofg_data.shards.manifest import config_hash
+from tofg_data.configs import config_hash
 from tofg_data.tofg.config import preset
 
 # sha256 of the canonical JSON (sorted keys, no spaces, ASCII) of each preset's to_dict()

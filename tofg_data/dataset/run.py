@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tofg_data.configs import config_hash
 from tofg_data.dataset import MAX_SHARD_SIZE_MB
 from tofg_data.dataset.plan import ShardPlan, plan_shards, read_scenarios
 from tofg_data.dataset.shard_job import (BUILD_STATE, SAMPLE_ERRORS, STORAGE, ShardJob, ShardResult, run_shard_job,
@@ -26,7 +27,7 @@ from tofg_data.executors.progress import ProgressCallback, progress_queue
 from tofg_data.ingest.layout import read_marker, require_scenes
 from tofg_data.output_folders import claim_folder
 from tofg_data.shards.format import ZSTD_DEFAULT_LEVEL, compressor, encode_sample
-from tofg_data.shards.manifest import Failure, Manifest, ShardEntry, config_hash, write_manifest
+from tofg_data.shards.manifest import Failure, Manifest, ShardEntry, write_manifest
 from tofg_data.tofg.config import TofgConfig
 from tofg_data.tofg.factorised import max_sample_bytes
 from tofg_data.tofg.scenario_samples import ScenarioSampler

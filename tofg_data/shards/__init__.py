@@ -6,8 +6,8 @@ for training, ``verify_shards`` checks a whole set."""
 from __future__ import annotations
 
 from tofg_data.shards.format import FORMAT_VERSION, ShardFormatError, decode_sample, encode_sample
-from tofg_data.shards.manifest import (MANIFEST_NAME, Failure, Manifest, ShardEntry, config_hash, read_manifest,
-                                       write_manifest)
+from tofg_data.configs import config_hash
+from tofg_data.shards.manifest import MANIFEST_NAME, Failure, Manifest, ShardEntry, read_manifest, write_manifest
 from tofg_data.shards.reader import ShardReader
 from tofg_data.shards.shard_set import ShardSet
 from tofg_data.shards.verify import Problem, VerifyReport, verify_shards

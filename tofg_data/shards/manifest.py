@@ -3,7 +3,6 @@ hash, code version, sources, failures), written last and atomically, read back s
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import re
@@ -13,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from tofg_data.atomic_files import write_text_atomic
+from tofg_data.configs import canonical_json, config_hash
 from tofg_data.shards.format import (FORMAT_VERSION, HEADER_SIZE, INDEX_ENTRY_SIZE, MAX_SAMPLES, ShardFormatError,
                                      open_regular)
 from tofg_data.shards.remote import Location, read_bounded, read_remote
@@ -96,16 +96,6 @@ class Manifest:
     def to_json(self) -> str:
         """The manifest's text: sorted keys, ASCII, two-space indent, final newline."""
         return json.dumps(_to_object(self), sort_keys=True, indent=2, ensure_ascii=True, allow_nan=False) + "\n"
-
-
-def canonical_json(value: Any) -> str:
-    """The one JSON text of ``value`` that hashes are taken over: sorted keys, no spaces, ASCII."""
-    return json.dumps(value, sort_keys=True, separators=(",", ":"), ensure_ascii=True, allow_nan=False)
-
-
-def config_hash(config: Mapping[str, Any]) -> str:
-    """sha256 (hex) of the config's canonical JSON."""
-    return hashlib.sha256(canonical_json(config).encode("ascii")).hexdigest()
 
 
 def _to_object(m: Manifest) -> dict[str, Any]:

@@ -3,13 +3,12 @@ hashable, and stamped on every shard by its hash."""
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
-from tofg_data.atomic_files import json_text
+from tofg_data.configs import config_hash, field_values, to_plain_dict
 
 
 def _bounded(default: object, low: float, high: float, *, low_open: bool = False) -> object:
@@ -74,7 +73,7 @@ class TofgConfig:
 
     def to_dict(self) -> dict:
         """Plain JSON-ready values (tuples become lists)."""
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+        return to_plain_dict(self)
 
     @classmethod
     def from_dict(cls, data: dict) -> TofgConfig:
@@ -83,17 +82,11 @@ class TofgConfig:
         someone sent)."""
         if not isinstance(data, dict):
             raise ValueError(f"a TOFG config is a JSON object of fields, not a {type(data).__name__}")
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"unknown TOFG config keys: {', '.join(unknown)}")
-        values = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
-        return cls(**values)
+        return cls(**field_values(cls, data, unknown="unknown TOFG config keys"))
 
     def config_hash(self) -> str:
-        """sha256 of the canonical JSON: equal configs, equal hashes, across runs and machines."""
-        text = json_text(self.to_dict(), sort_keys=True, separators=(",", ":"))
-        return hashlib.sha256(text.encode()).hexdigest()
+        """sha256 of the canonical JSON (``tofg_data.configs.config_hash``)."""
+        return config_hash(self.to_dict())
 
 
 def _check_range(name: str, value: object, integer: bool, low: float, high: float, low_open: bool) -> None:

@@ -7,8 +7,9 @@ from __future__ import annotations
 import math
 import types
 import typing
-from dataclasses import asdict, fields
 from typing import Any, ClassVar, TypeVar
+
+from tofg_data.configs import field_values, to_plain_dict
 
 C = TypeVar("C", bound="ModelConfig")
 
@@ -29,16 +30,13 @@ class ModelConfig:
     LABEL: ClassVar[str] = "model"
 
     def to_dict(self) -> dict[str, Any]:
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+        return to_plain_dict(self)
 
     @classmethod
     def from_dict(cls: type[C], data: dict[str, Any]) -> C:
         if not isinstance(data, dict):
             raise ValueError(f"a {cls.LABEL} config is a JSON object of settings, not a {type(data).__name__}")
-        unknown = sorted(set(data) - {f.name for f in fields(cls)})
-        if unknown:
-            raise ValueError(f"unknown {cls.LABEL} config keys: {', '.join(unknown)}")
-        values = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+        values = field_values(cls, data, unknown=f"unknown {cls.LABEL} config keys")
         hints = typing.get_type_hints(cls)
         for key, value in values.items():
             if not _fits(value, hints[key]):

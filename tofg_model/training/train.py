@@ -30,7 +30,7 @@ import signal
 import threading
 import time
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from types import FrameType
 from typing import Any
@@ -42,6 +42,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from torch.nn.parallel import DistributedDataParallel
 
 from tofg_data.atomic_files import atomic_output, json_text, write_text_atomic
+from tofg_data.configs import field_values, to_plain_dict
 from tofg_data.output_folders import claim_folder
 from tofg_data.shards.shard_set import DEFAULT_CACHE_MAX_BYTES, ShardSet
 from tofg_data.tofg.factorised import training_problems
@@ -114,15 +115,12 @@ class TrainConfig:
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-ready values."""
-        return asdict(self)
+        return to_plain_dict(self)
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> TrainConfig:
         """The inverse of ``to_dict``; unknown keys are refused."""
-        unknown = sorted(set(data) - {f.name for f in fields(cls)})
-        if unknown:
-            raise ValueError(f"unknown training settings: {', '.join(unknown)}")
-        return cls(**data)
+        return cls(**field_values(cls, data, unknown="unknown training settings"))
 
 
 @dataclass(frozen=True)
