@@ -111,7 +111,7 @@ def _stable_markdown(text: str, tmp: str) -> str:
         if line.startswith("## ") or line.startswith("TOFG-GAT relative"):
             timed = line in ("## Training", "## Speed") or line.startswith("TOFG-GAT relative")
         if timed or any(row in line for row in TIMED_ROWS):
-            line = re.sub(r"\d", "#", line)
+            line = re.sub(r"\d+", "#", line)  # a time's number of digits varies too
         lines.append(line)
     return "\n".join(lines) + "\n"
 
