@@ -472,7 +472,7 @@ def breakdown(
     per group (tofg_model/experiments/breakdown.py defines the groups)."""
     from tofg_data.atomic_files import write_text_atomic
     from tofg_model.experiments.breakdown import breakdown as run_breakdown, markdown
-    from tofg_model.checkpoint import check_shards, load_checkpoint, model_from_checkpoint
+    from tofg_model.checkpoint import check_shards, model_from_checkpoint, read_checkpoint
     from tofg_model.models import REFERENCES, build_model
     from tofg_data.shards.shard_set import ShardSet
 
@@ -485,9 +485,9 @@ def breakdown(
     models = {}
     with ShardSet.open(shards) as shard_set:
         for path in checkpoints:
-            saved = load_checkpoint(path)
+            saved = read_checkpoint(path)
             check_shards(saved, shard_set.location, shard_set.manifest)
-            models[f"{saved['model']['name']} ({path.parent.name})"] = model_from_checkpoint(saved)
+            models[f"{saved.model_name} ({path.parent.name})"] = model_from_checkpoint(saved)
         models.update({name: build_model(name) for name in names})
         lines = markdown(run_breakdown(models, shard_set, split), list(models))
     console.print("\n".join(lines), markup=False)

@@ -21,13 +21,15 @@ torch.save's archive of stored (uncompressed) entries, every field of the layout
 read (types and ranges), and every weight's name and shape and the optimizer's state against
 the model its config builds, built first on torch's "meta" device, which allocates nothing (at
 most ``MAX_PARAMETERS``), after its depths are bounded (``models/size.py``), so that even the meta
-build is quick. Every failure is a ``CheckpointError`` naming the file.
+build is quick. Every failure is a ``CheckpointError`` naming the file. ``read_checkpoint`` gives
+the checked checkpoint as a frozen ``Checkpoint``, which its readers use instead of the keys.
 """
 
 from __future__ import annotations
 
 import warnings
 import zipfile
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -70,6 +72,34 @@ class IncompatibleShards(ValueError):
     """Shards built with another TOFG configuration than the checkpoint's model was trained on."""
 
 
+@dataclass(frozen=True)
+class Checkpoint:
+    """A checkpoint read and checked by ``load_checkpoint``, field by field instead of by string
+    keys (the file keeps the layout of ``FORMAT``, above)."""
+
+    model_name: str  # a registered model
+    model_config: dict[str, Any]  # as saved: ``saved_config`` reads it as it was meant when saved
+    state: dict[str, torch.Tensor]  # the model's weights, checked to fit its config
+    optimizer: dict[str, Any]  # Adam's state dict, checked to fit the model's parameters
+    train_config: dict[str, Any]  # TrainConfig.to_dict() of the run
+    data_location: str  # the shard set trained on, only ever shown
+    config_hash: str  # its manifest's config hash
+    tofg: dict[str, Any]  # its manifest's TOFG config, as recorded (compared field by field with a set's)
+    progress: dict[str, Any]  # epoch, batches_done, world_size, train_loss_sum, train_samples, seconds
+    best: dict[str, Any]  # val_loss and epoch of the best epoch so far
+
+    @property
+    def tofg_config(self) -> TofgConfig:
+        """The TOFG config the model was trained on (checked valid on load)."""
+        return TofgConfig.from_dict(self.tofg)
+
+    @property
+    def saved_config(self) -> dict[str, Any]:
+        """The model config the weights were trained with: the saved one over the defaults of when it
+        was saved (``_saved_config``)."""
+        return _saved_config(self.model_name, self.model_config)
+
+
 def save_checkpoint(path: Path, checkpoint: dict[str, Any]) -> None:
     """Write ``checkpoint`` to ``path`` atomically (a crash or a full disk leaves the previous file);
     a failed write is an ``OSError`` naming ``path``."""
@@ -107,6 +137,16 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
             raise CheckpointError(f"{path}: model.state[{name!r}] is not a named tensor")
     _check_weights(checkpoint, path)
     return checkpoint
+
+
+def read_checkpoint(path: Path) -> Checkpoint:
+    """``load_checkpoint``'s checked checkpoint as a ``Checkpoint``."""
+    saved = load_checkpoint(path)
+    model, data = saved["model"], saved["data"]
+    return Checkpoint(model_name=model["name"], model_config=model["config"], state=model["state"],
+                      optimizer=saved["optimizer"], train_config=saved["train_config"], data_location=data["location"],
+                      config_hash=data["config_hash"], tofg=data["tofg"], progress=saved["progress"],
+                      best=saved["best"])
 
 
 def _check_archive(path: Path) -> None:
@@ -179,15 +219,14 @@ def tofg_differences(trained: dict[str, Any], shards: dict[str, Any]) -> list[st
             if key not in trained or key not in shards or trained[key] != shards[key]]
 
 
-def check_shards(checkpoint: dict[str, Any], location: str, manifest: Manifest) -> None:
+def check_shards(checkpoint: Checkpoint, location: str, manifest: Manifest) -> None:
     """Refuse shards whose TOFG config differs from the one the checkpoint's model was trained on,
     naming each differing field (other build settings, e.g. shard size, may differ)."""
     ours = data_identity(location, manifest)["tofg"]
-    trained = checkpoint["data"]["tofg"]
-    differences = tofg_differences(trained, ours)
+    differences = tofg_differences(checkpoint.tofg, ours)
     if differences:
         raise IncompatibleShards(f"{location} was built with another TOFG config than the model was trained on "
-                                 f"({checkpoint['data']['location']}): " + "; ".join(differences))
+                                 f"({checkpoint.data_location}): " + "; ".join(differences))
 
 
 def _meta_model(name: str, config: dict[str, Any] | None) -> nn.Module:
@@ -231,7 +270,7 @@ def _check_weights(checkpoint: dict[str, Any], path: Path) -> None:
 
     name = checkpoint["model"]["name"]
     try:
-        model = _meta_model(name, _saved_config(checkpoint))
+        model = _meta_model(name, _saved_config(name, checkpoint["model"]["config"]))
     except ValueError as error:
         raise fail(f"model {name!r}: {error}") from None
     if differences := weight_differences(model, checkpoint["model"]["state"]):
@@ -270,17 +309,17 @@ def load_weights(model: nn.Module, state: dict[str, torch.Tensor], where: Path) 
     model.load_state_dict(state)
 
 
-def _saved_config(checkpoint: dict[str, Any]) -> dict[str, Any]:
+def _saved_config(name: str, config: dict[str, Any]) -> dict[str, Any]:
     # a config saved before a setting existed is of the only form there was then: "absolute" before
     # models had an ``output`` setting, and for TOFG-GAT the literal eq. 1 / eq. 2 before its
     # conditioning settings (the same weights read another way would predict something else)
-    legacy = LITERAL_TOFG_GAT if checkpoint["model"]["name"] == "tofg-gat" else {}
-    return {"output": "absolute", **legacy, **checkpoint["model"]["config"]}
+    legacy = LITERAL_TOFG_GAT if name == "tofg-gat" else {}
+    return {"output": "absolute", **legacy, **config}
 
 
-def model_from_checkpoint(checkpoint: dict[str, Any]) -> nn.Module:
-    """The model of a checkpoint read by ``load_checkpoint`` (which checked that its weights fit),
+def model_from_checkpoint(checkpoint: Checkpoint) -> nn.Module:
+    """The model of a checkpoint read by ``read_checkpoint`` (which checked that its weights fit),
     built from its name and config, with its weights loaded."""
-    model = build_model(checkpoint["model"]["name"], _saved_config(checkpoint))
-    model.load_state_dict(checkpoint["model"]["state"])
+    model = build_model(checkpoint.model_name, checkpoint.saved_config)
+    model.load_state_dict(checkpoint.state)
     return model

@@ -18,7 +18,7 @@ from torch.utils.data import DataLoader
 
 from tofg_data.atomic_files import json_text, write_text_atomic
 from tofg_data.shards.shard_set import DEFAULT_CACHE_MAX_BYTES, ShardSet
-from tofg_model.checkpoint import check_shards, load_checkpoint, model_from_checkpoint
+from tofg_model.checkpoint import check_shards, model_from_checkpoint, read_checkpoint
 from tofg_model.data import ShardBatches, make_loader
 from tofg_model.distributed import Dist, start, stop
 from tofg_model.loss import imitation_loss
@@ -92,11 +92,11 @@ def evaluate_checkpoint(checkpoint_path: Path, shards: str | Path, split: str = 
         check_writable(Path(out))
     dist = start(device) if own else dist
     try:
-        checkpoint = load_checkpoint(checkpoint_path)
+        checkpoint = read_checkpoint(checkpoint_path)
         with ShardSet.open(shards, cache_dir=cache_dir, cache_max_bytes=cache_max_bytes) as shard_set:
             check_shards(checkpoint, shard_set.location, shard_set.manifest)
             require_samples(shard_set, split)
-            train_config = checkpoint["train_config"]
+            train_config = checkpoint.train_config
             model = model_from_checkpoint(checkpoint).to(dist.device)
             batch_size = train_config["batch_size"] if batch_size is None else batch_size
             data = ShardBatches(shard_set, split, batch_size=batch_size, shuffle=False, rank=dist.rank,
@@ -105,7 +105,7 @@ def evaluate_checkpoint(checkpoint_path: Path, shards: str | Path, split: str = 
                                     train_config["heading_weight"])
         if dist.is_main and out is not None:
             record = {**result.to_dict(), "checkpoint": str(checkpoint_path), "shards": shard_set.location,
-                      "model": checkpoint["model"]["name"], "epoch": checkpoint["progress"]["epoch"],
+                      "model": checkpoint.model_name, "epoch": checkpoint.progress["epoch"],
                       "config_hash": shard_set.manifest.config_hash}
             write_text_atomic(Path(out), json_text(record, indent=2, sort_keys=True) + "\n")
         return result

@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 from tofg_cli.model import app
 from tests.model.conftest import TINY_CONFIGS
 from tofg_model.checkpoint import (MAX_PARAMETERS, CheckpointError, bounded_model, load_checkpoint,
-                                   model_from_checkpoint, save_checkpoint)
+                                   model_from_checkpoint, read_checkpoint, save_checkpoint)
 from tofg_model.models import build_model
 
 TINY = TINY_CONFIGS["tofg-gat"]
@@ -44,7 +44,7 @@ def refused(path, match: str) -> CheckpointError:
 
 def test_an_honest_checkpoint_loads(tmp_path):
     save_checkpoint(tmp_path / "ok.pt", honest())
-    model = model_from_checkpoint(load_checkpoint(tmp_path / "ok.pt"))
+    model = model_from_checkpoint(read_checkpoint(tmp_path / "ok.pt"))
     assert model.config.hidden == TINY["hidden"]
 
 

@@ -13,7 +13,7 @@ from tofg_data.shards.shard_set import DEFAULT_CACHE_MAX_BYTES, ShardSet
 from tofg_data.tofg.factorised import materialiser
 from tofg_data.tofg.sample import decode_provenance
 from tofg_model.attention.weights import Attention, check_supported, ego_attention
-from tofg_model.checkpoint import check_shards, load_checkpoint, model_from_checkpoint
+from tofg_model.checkpoint import check_shards, model_from_checkpoint, read_checkpoint
 from tofg_model.data import collate
 
 
@@ -52,8 +52,8 @@ def sample_attention(checkpoint_path: Path, shards: str | Path, split: str, iden
                      cache_max_bytes: int = DEFAULT_CACHE_MAX_BYTES) -> SampleAttention:
     """Load the checkpoint, refuse shards of another TOFG config and models without attention
     (``NoAttention``) before any sample is read, and run the model on the sample ``ident`` names."""
-    checkpoint = load_checkpoint(checkpoint_path)
-    name = checkpoint["model"]["name"]
+    checkpoint = read_checkpoint(checkpoint_path)
+    name = checkpoint.model_name
     check_supported(name)
     with ShardSet.open(shards, cache_dir=cache_dir, cache_max_bytes=cache_max_bytes) as shard_set:
         check_shards(checkpoint, shard_set.location, shard_set.manifest)

@@ -12,7 +12,7 @@ from rich.table import Table
 
 from tofg_data.shards.shard_set import DEFAULT_CACHE_MAX_BYTES, ShardSet
 from tofg_data.tofg.factorised import materialiser
-from tofg_model.checkpoint import bounded_model, check_shards, load_checkpoint, model_from_checkpoint
+from tofg_model.checkpoint import bounded_model, check_shards, model_from_checkpoint, read_checkpoint
 from tofg_model.data import TofgBatch, collate
 from tofg_model.diagnostics.diagnose import Diagnosis, diagnose
 
@@ -41,10 +41,10 @@ def diagnose_shards(shards: str | Path, *, checkpoint: Path | None = None, model
         raise ValueError("diagnose takes a checkpoint or a model name, not both or neither")
     with ShardSet.open(shards, cache_dir=cache_dir, cache_max_bytes=cache_max_bytes) as shard_set:
         if checkpoint is not None:
-            saved = load_checkpoint(checkpoint)
+            saved = read_checkpoint(checkpoint)
             check_shards(saved, shard_set.location, shard_set.manifest)
-            name, net = saved["model"]["name"], model_from_checkpoint(saved)
-            heading_weight = saved["train_config"]["heading_weight"]
+            name, net = saved.model_name, model_from_checkpoint(saved)
+            heading_weight = saved.train_config["heading_weight"]
         else:
             torch.manual_seed(seed)
             name, net = model, bounded_model(model, model_config)

@@ -36,7 +36,7 @@ from tofg_data.shards.shard_set import DEFAULT_CACHE_MAX_BYTES, ShardSet
 from tofg_data.tofg.factorised import materialiser
 from tofg_data.tofg.sample import decode_provenance
 from tofg_model.training.budget import BUDGETS
-from tofg_model.checkpoint import load_checkpoint, model_from_checkpoint
+from tofg_model.checkpoint import model_from_checkpoint, read_checkpoint
 from tofg_model.data.batch import TofgBatch, collate
 from tofg_model.evaluate import UNITS, EvalResult, evaluate_checkpoint, evaluate_reference
 from tofg_model.metrics import BEST_MODE_METRICS
@@ -175,7 +175,7 @@ def compare(shards: str | Path, out: Path, config: CompareConfig = CompareConfig
             curves[str(seed)] = [e["val_ade"] for e in epochs]
             elapsed[str(seed)] = [float(t) for t in np.cumsum([e["seconds"] for e in epochs])]
             seconds.append(sum(e["seconds"] for e in epochs) / max(len(epochs), 1))
-        model = model_from_checkpoint(load_checkpoint(out / "runs" / name / f"seed-{config.seeds[0]}" / "best.pt"))
+        model = model_from_checkpoint(read_checkpoint(out / "runs" / name / f"seed-{config.seeds[0]}" / "best.pt"))
         timed[name] = model.eval()
         rows.append(_row(name, False, count_parameters(model), per_seed, evaluated.samples, float(np.mean(seconds)),
                          best_epochs, curves, elapsed))

@@ -22,7 +22,7 @@ from tofg_data.executors.progress import progress_queue
 from tofg_data.scenes.scene_log import SceneLog
 from tofg_data.tofg.config import TofgConfig
 from tofg_data.tofg.errors import SampleError
-from tofg_model.checkpoint import load_checkpoint
+from tofg_model.checkpoint import Checkpoint, read_checkpoint
 from tofg_model.simulation.config import SimulationConfig
 from tofg_model.simulation.maps import MapStore
 from tofg_model.simulation.nuplan_metrics import nuplan_metrics
@@ -58,10 +58,10 @@ def make_planner(spec: str, maps: MapStore) -> Planner | ExpertPlanner:
     return ModelPlanner(Path(spec), maps)
 
 
-def planner_labels(checkpoints: dict[str, dict], specs: tuple[str, ...]) -> dict[str, str]:
+def planner_labels(checkpoints: dict[str, Checkpoint], specs: tuple[str, ...]) -> dict[str, str]:
     """How tables name each planner: its name, or a checkpoint's model and run folder (its whole
     path where two would read the same)."""
-    labels = {spec: f"{checkpoints[spec]['model']['name']} ({Path(spec).parent.name})" if spec in checkpoints
+    labels = {spec: f"{checkpoints[spec].model_name} ({Path(spec).parent.name})" if spec in checkpoints
               else spec for spec in specs}
     repeated = {label for label in labels.values() if list(labels.values()).count(label) > 1}
     return {spec: f"{label.split(' (')[0]} ({spec})" if label in repeated else label for spec, label in labels.items()}
@@ -139,10 +139,10 @@ def simulate(scenes: Path, scenarios: Path, planners: tuple[str, ...], out: Path
     cache_dir = Path(cache_dir) if cache_dir else out / "_static"
     if not planners:
         raise ValueError("no planners: name reference planners and / or checkpoints")
-    checkpoints = {spec: load_checkpoint(Path(spec)) for spec in planners if spec not in REFERENCE_PLANNERS}
+    checkpoints = {spec: read_checkpoint(Path(spec)) for spec in planners if spec not in REFERENCE_PLANNERS}
     labels = planner_labels(checkpoints, tuple(planners))
     claim_folder(out, "tofg-model simulate")  # simulate.*, _static/: only into a folder of ours
-    tofgs = [TofgConfig.from_dict(saved["data"]["tofg"]) for saved in checkpoints.values()]
+    tofgs = [saved.tofg_config for saved in checkpoints.values()]
     history = max(tofgs, key=lambda c: c.history_s, default=TofgConfig())  # the longest any planner reads
     rows = draw_scenarios(scenes, scenarios, split, config, history)
     if not rows:

@@ -47,8 +47,8 @@ from tofg_data.output_folders import claim_folder
 from tofg_data.shards.shard_set import DEFAULT_CACHE_MAX_BYTES, ShardSet
 from tofg_data.tofg.factorised import training_problems
 from tofg_model.setting_ranges import SETTING_RANGES, out_of_range
-from tofg_model.checkpoint import (bounded_model, check_model, check_shards, data_identity, load_checkpoint,
-                                   load_weights, save_checkpoint)
+from tofg_model.checkpoint import (Checkpoint, bounded_model, check_model, check_shards, data_identity, load_weights,
+                                   read_checkpoint, save_checkpoint)
 from tofg_model.data import ShardBatches, make_loader
 from tofg_model.distributed import Dist, start, stop
 from tofg_model.evaluate import EvalResult, evaluate_checkpoint, metrics_table, run_evaluation
@@ -147,7 +147,7 @@ def run_config(out: Path, options: Mapping[str, Any], resume: bool) -> TrainConf
     ``last.pt`` with ``options`` applied (``train`` refuses changes other than ``RESUMABLE``)."""
     if not resume:
         return TrainConfig.from_dict(options)
-    saved = load_checkpoint(Path(out) / LAST)["train_config"]
+    saved = read_checkpoint(Path(out) / LAST).train_config
     return TrainConfig.from_dict({**saved, **options})
 
 
@@ -212,7 +212,7 @@ def _train(shards: str | Path, out: Path, config: TrainConfig | None, resume: bo
                                       "another --out")
             # best.pt, metrics.jsonl, loss.png and eval-*.json are replaced as the run goes: only in a folder of ours
             claim_folder(out, "tofg-model train")
-        config = TrainConfig.from_dict(checkpoint["train_config"]) if config is None else config
+        config = TrainConfig.from_dict(checkpoint.train_config) if config is None else config
         problems = training_problems(shard_set.manifest, (config.train_split, config.val_split))
         if problems:  # the checks tofg-data verify makes of the set
             raise ValueError(f"{shard_set.location}: cannot be trained on: {'; '.join(problems)}")
@@ -250,7 +250,7 @@ class _Run:
     """The state of a run between steps: model, optimizer, data and where the run stands."""
 
     def __init__(self, out: Path, config: TrainConfig, dist: Dist, shard_set: ShardSet,
-                 checkpoint: dict[str, Any] | None) -> None:
+                 checkpoint: Checkpoint | None) -> None:
         self.out, self.config, self.dist = out, config, dist
         self.identity = data_identity(shard_set.location, shard_set.manifest)
         torch.manual_seed(config.seed)  # the same initial weights on every rank
@@ -259,11 +259,11 @@ class _Run:
                                          "train_loss_sum": 0.0, "train_samples": 0, "seconds": 0.0}
         self.best: dict[str, Any] = {"val_loss": math.inf, "epoch": 0}
         if checkpoint is not None:
-            load_weights(self.model, checkpoint["model"]["state"], out / LAST)
-            self.progress = {**checkpoint["progress"], "world_size": dist.world_size}
+            load_weights(self.model, checkpoint.state, out / LAST)
+            self.progress = {**checkpoint.progress, "world_size": dist.world_size}
             if not dist.is_main:  # rank 0 carries the interrupted epoch's loss sums of all ranks
                 self.progress.update(train_loss_sum=0.0, train_samples=0)
-            self.best = dict(checkpoint["best"])
+            self.best = dict(checkpoint.best)
         self.model.to(dist.device)
         # fused: one kernel for all parameters instead of a loop over them, 5-6x less optimiser time
         # (2.2 against 13.5 ms a step for mmTransformer's 221 tensors on one CPU thread)
@@ -273,7 +273,7 @@ class _Run:
             # the per-parameter moments from the checkpoint (checked to fit); the group settings are
             # the run's own (its lr: _resume_point refuses a change), never values read from a file
             own_groups = self.optimizer.state_dict()["param_groups"]
-            self.optimizer.load_state_dict({"state": checkpoint["optimizer"]["state"], "param_groups": own_groups})
+            self.optimizer.load_state_dict({"state": checkpoint.optimizer["state"], "param_groups": own_groups})
         cuda = dist.device.type == "cuda"
         objective = TrainingObjective(self.model, config.heading_weight)
         self.stepper = (DistributedDataParallel(objective, device_ids=[dist.device.index] if cuda else None)
@@ -359,22 +359,22 @@ class _Run:
                                       f"{' *' if improved else ''}")
 
 
-def _resume_point(out: Path, config: TrainConfig | None, dist: Dist, shard_set: ShardSet) -> dict[str, Any]:
+def _resume_point(out: Path, config: TrainConfig | None, dist: Dist, shard_set: ShardSet) -> Checkpoint:
     """``last.pt`` of the run in ``out``, checked against what the resumed run would change."""
-    checkpoint = load_checkpoint(out / LAST)
+    checkpoint = read_checkpoint(out / LAST)
     check_shards(checkpoint, shard_set.location, shard_set.manifest)
-    if checkpoint["data"]["config_hash"] != shard_set.manifest.config_hash:
+    if checkpoint.config_hash != shard_set.manifest.config_hash:
         raise ValueError(f"--resume needs the shards the run was trained on: {shard_set.location} has manifest "
-                         f"config hash {shard_set.manifest.config_hash}, the run {checkpoint['data']['config_hash']}")
+                         f"config hash {shard_set.manifest.config_hash}, the run {checkpoint.config_hash}")
     if config is not None:
-        saved = checkpoint["train_config"]
+        saved = checkpoint.train_config
         defaults = TrainConfig().to_dict()  # a run saved before a setting existed had its default
         changed = [f"{k}: run {saved.get(k, defaults[k])!r}, now {v!r}" for k, v in config.to_dict().items()
                    if k not in RESUMABLE and saved.get(k, defaults[k]) != v]
         if changed:
             raise ValueError("--resume continues a run with its own settings; only "
                              f"{', '.join(RESUMABLE)} may change: " + "; ".join(changed))
-    progress = checkpoint["progress"]
+    progress = checkpoint.progress
     if progress["batches_done"] and progress["world_size"] != dist.world_size:
         raise ValueError(f"the run stopped mid-epoch with {progress['world_size']} processes; resume it with as "
                          f"many (now {dist.world_size}), or from an epoch boundary")

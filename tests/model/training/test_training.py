@@ -23,7 +23,8 @@ from tofg_data.shards import ShardSet
 from tofg_data.tofg.config import preset
 from tofg_data.tofg.factorised import materialise
 from tofg_model.training import objective as objective_module
-from tofg_model.checkpoint import CheckpointError, IncompatibleShards, load_checkpoint, model_from_checkpoint
+from tofg_model.checkpoint import (CheckpointError, IncompatibleShards, load_checkpoint, model_from_checkpoint,
+                                   read_checkpoint)
 from tofg_model.data import ShardBatches, collate
 from tofg_model.evaluate import evaluate_checkpoint
 from tofg_model.metrics import trajectory_errors
@@ -94,7 +95,7 @@ def test_cli_train_writes_the_run_and_evaluate_prints_the_table(shard_root, tmp_
 
     # the test table at the end of training is best.pt's, and equals a direct computation
     saved = json.loads((run / "eval-test.json").read_text())
-    model = model_from_checkpoint(best).eval()
+    model = model_from_checkpoint(read_checkpoint(run / "best.pt")).eval()
     with ShardSet.open(shard_root, cache_dir=tmp_path / "cache") as shards:
         batch = collate([materialise(s) for s in shards.samples("test")])
     with torch.no_grad():
@@ -145,17 +146,17 @@ def test_cli_evaluates_a_reference_predictor_and_refuses_bad_budgets(shard_root,
 
 def test_a_checkpoint_from_before_the_output_setting_loads_in_the_absolute_form(shard_root, tmp_path):
     train(shard_root, tmp_path / "run", config(epochs=1), cache_dir=tmp_path / "cache")
-    checkpoint = load_checkpoint(tmp_path / "run" / "best.pt")
-    assert checkpoint["model"]["config"]["output"] == "cv-residual"
+    checkpoint = read_checkpoint(tmp_path / "run" / "best.pt")
+    assert checkpoint.model_config["output"] == "cv-residual"
     assert model_from_checkpoint(checkpoint).config.output == "cv-residual"
-    del checkpoint["model"]["config"]["output"]  # as written before models had the setting
+    del checkpoint.model_config["output"]  # as written before models had the setting
     assert model_from_checkpoint(checkpoint).config.output == "absolute"
     # before TOFG-GAT had conditioning settings, it was the literal form, whatever the defaults are now
     train(shard_root, tmp_path / "literal", config(epochs=1, model_config={**TINY, **LITERAL_TOFG_GAT}),
           cache_dir=tmp_path / "cache")
-    checkpoint = load_checkpoint(tmp_path / "literal" / "best.pt")
+    checkpoint = read_checkpoint(tmp_path / "literal" / "best.pt")
     for key in LITERAL_TOFG_GAT:
-        del checkpoint["model"]["config"][key]
+        del checkpoint.model_config[key]
     rebuilt = model_from_checkpoint(checkpoint).config
     assert {key: getattr(rebuilt, key) for key in LITERAL_TOFG_GAT} == LITERAL_TOFG_GAT
 

@@ -11,8 +11,7 @@ from pathlib import Path
 import torch
 
 from tofg_data.tofg.build import build_tofg
-from tofg_data.tofg.config import TofgConfig
-from tofg_model.checkpoint import load_checkpoint, model_from_checkpoint
+from tofg_model.checkpoint import model_from_checkpoint, read_checkpoint
 from tofg_model.data.batch import collate
 from tofg_model.models import TOFG_READERS
 from tofg_model.models.kinematic import FUTURE_STEP_S
@@ -27,10 +26,10 @@ class ModelPlanner:
     corrected = True
 
     def __init__(self, checkpoint: Path, maps: MapStore, name: str | None = None) -> None:
-        saved = load_checkpoint(checkpoint)
+        saved = read_checkpoint(checkpoint)
         self.model = model_from_checkpoint(saved).eval()
-        self.model_name = saved["model"]["name"]
-        self.tofg = TofgConfig.from_dict(saved["data"]["tofg"])
+        self.model_name = saved.model_name
+        self.tofg = saved.tofg_config
         self.maps = maps
         self.name = name or f"{self.model_name} ({Path(checkpoint).parent.name})"
 
