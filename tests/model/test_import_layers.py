@@ -43,7 +43,7 @@ def imported(path: Path) -> set[str]:
         if isinstance(node, ast.Import):
             found |= {alias.name for alias in node.names}
         elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            # "from tofg_model import train" imports the module tofg_model.train
+            # "from tofg_model import metrics" imports the module tofg_model.metrics
             found |= {f"tofg_model.{alias.name}" for alias in node.names} if node.module == "tofg_model" \
                 else {node.module}
     return {name for name in found if name.split(".")[0] == "tofg_model"}
