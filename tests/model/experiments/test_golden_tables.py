@@ -1,16 +1,18 @@
 """The demo's two result tables, pinned: ``tofg-model compare`` (Table III) and ``tofg-model
-simulate`` (Table IV) on a tiny synthetic world give the same numbers as the golden files under
-``tests/golden/``, so that code which only moves (issue 24's layout) is shown to change nothing.
+simulate`` (Table IV) on a tiny synthetic world give the same numbers as the golden files in
+``golden/`` beside this file, so that code which only moves (issue 24's layout) is shown to
+change nothing.
 
 What is compared: ``compare.json``'s rows and ``simulate.json``'s results and summary, every float
 rounded to 6 decimals, and ``compare.md`` / ``simulate.md``; wall times, latencies and the hardware
 line vary from run to run and machine to machine, so those keys are dropped and the digits of those
-table rows masked. Everything runs on one torch thread with fixed seeds, so it is deterministic.
+table rows masked. Everything runs on one torch thread (``tests/model/conftest.py``) with fixed
+seeds, so it is deterministic.
 
 To regenerate the golden files (only right in a commit that changes these numbers on purpose, and
 says why; a move or a refactor must pass with the files as they are)::
 
-    TOFG_REGENERATE_GOLDEN=1 .venv/bin/python -m pytest -q tests/test_golden_tables.py
+    TOFG_REGENERATE_GOLDEN=1 .venv/bin/python -m pytest -q tests/model/experiments/test_golden_tables.py
 """
 
 from __future__ import annotations
@@ -24,7 +26,6 @@ from typing import Any
 
 import polars as pl
 import pytest
-import torch
 from typer.testing import CliRunner
 
 from tofg_cli.model import app
@@ -41,14 +42,6 @@ TIMINGS = {"train_s_per_epoch", "inference_ms_per_sample", "elapsed", "wall_s", 
            "hardware", "replan_latency_s", "simulated_s_per_wall_s"}
 # table rows (by a part of their text) whose numbers are times
 TIMED_ROWS = ("training s / epoch", "inference ms / sample", "per replan", "simulated s per wall s")
-
-
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 @pytest.fixture(scope="module")
