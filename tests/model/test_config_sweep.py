@@ -17,8 +17,8 @@ from collections.abc import Callable
 import pytest
 from typer.testing import CliRunner
 
-from cli.data import app as data_app
-from cli.model import app as model_app
+from tofg_cli.data import app as data_app
+from tofg_cli.model import app as model_app
 from tests.model.conftest import TINY_CONFIGS
 from tests.model.test_checkpoint_safety import honest
 from tofg_data.shards.manifest import Manifest, ShardEntry
@@ -27,7 +27,7 @@ from tofg_data.tofg.factorised import training_problems
 from tofg_model.checkpoint import CheckpointError, bounded_model, check_model, load_checkpoint, save_checkpoint
 from tofg_model.models import MODELS, build_model
 from tofg_model.models.size import DEPTHS, MAX_DEPTH
-from tofg_model.train import TrainConfig
+from tofg_model.training.train import TrainConfig
 
 # what a stranger might write into a JSON field; 10**20 is the huge int, 1e20 the huge float
 BAD = (math.nan, math.inf, -math.inf, 1e20, 10**20, "a", {"x": 1})

@@ -15,11 +15,11 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from cli.data import app as data_app
+from tofg_cli.data import app as data_app
 from tests.shards import write_set
 from tofg_data.shards import ShardSet
-from tofg_data.shards.manifest import (DEADLINE_ENV, READ_TIMEOUT_ENV, Location, network_limits, redact_text,
-                                       redact_url, remote_error)
+from tofg_data.shards.remote import (DEADLINE_ENV, READ_TIMEOUT_ENV, Location, network_limits, redact_text, redact_url,
+                                     remote_error)
 from tofg_data.shards.verify import verify_shards
 
 runner = CliRunner()

@@ -1,0 +1,271 @@
+"""`tofg-model reproduce`: the paper's Tables I, III and IV end to end on a synthetic nuPlan world,
+one command: synth -> ingest -> mine lane changes -> split 70/15/15 by log -> build shards ->
+compare every model and the reference predictors over several seeds -> closed loop (Table IV):
+random 20 s drives of the test logs (``mine`` random anchors 20 s apart, ``split`` keeping each
+log's split), every seed's checkpoints and the reference planners -> ``RESULTS.md``.
+
+Each stage runs as the command a user would type (they are listed in RESULTS.md exactly as run) and
+leaves ``OUT/_stages/<stage>.json`` when it finishes: a rerun skips finished stages and resumes the
+unfinished one (ingest and build are incremental, compare resumes its runs), so a run cut short
+continues where it stopped.
+
+What each budget reproduces (``REPRODUCTIONS``):
+
+- ``paper``: about 7 hours of driving, the size of nuPlan mini, mined into ~5,000 lane-change
+  scenarios as the paper has (12 anchors per change, every 0.5 s from the crossing back to 5.5 s
+  before it: every frame whose 6 s future holds the crossing, at the prediction step), the
+  ``paper`` TOFG preset and training budget. Days on a CPU; meant for a GPU.
+- ``cpu``: 3 hours of driving, 13 anchors per change 0.45 s apart (the crossing back to 5.4 s
+  before it; ~2,500 scenarios, ~1,600 for training) at the ``fast`` preset and the ``cpu``
+  training budget, three seeds: finishes on a 2-core machine in the time RESULTS.md reports.
+- ``smoke``: 12 minutes of driving, one short epoch: checks that the pipeline runs (minutes).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from tofg_data.atomic_files import json_text, write_text_atomic
+from tofg_data.output_folders import claim_folder, remove_owned_folder
+from tofg_data.shards.shard_set import ShardSet
+
+# how long a stage told to stop (SIGTERM) may take to stop its workers before it is killed
+STAGE_GRACE_S = 30.0
+# the checkpoints driven in closed loop, in Table IV's order
+SIMULATED_MODELS = ("tofg-gat", "lanegcn", "lanegcn-a2a-first", "hivt", "mmtransformer")
+# the paper's Table IV: M_L2 max and mean (with yaw), mean distance to goal (m), relative progress
+# to goal, progress ratio along the expert route, inference time per replan (s)
+PAPER_TABLE_IV = {"tofg-gat": (52.1662, 24.7023, 166.5199, 0.8671, 0.7844, 0.0122),
+                  "lanegcn": (55.6454, 28.7969, 179.3244, 0.8312, 0.6887, 0.0250),
+                  "mmtransformer": (62.9381, 30.3691, 202.9253, 0.5415, 0.3508, 0.0125),
+                  "hivt": (51.6376, 24.1930, 184.6144, 0.7435, 0.6121, 0.0164)}
+# the paper's Table III and Table I: ADE (m), AHE (rad), FDE (m), FHE (rad)
+PAPER_TABLE_III = {"tofg-gat": (1.818, 0.0463, 4.538, 0.0818), "lanegcn": (2.258, 0.0721, 5.063, 0.1094),
+                   "mmtransformer": (1.836, 0.1133, 4.210, 0.1421), "hivt": (3.5571, 0.1014, 8.4658, 0.1340)}
+PAPER_TABLE_I = {"lanegcn": (2.348, 0.0851, 5.650, 0.1353), "lanegcn-a2a-first": (2.235, 0.0889, 5.231, 0.1324)}
+
+
+@dataclass(frozen=True)
+class Reproduction:
+    """The world, scenarios, TOFG preset and seeds one budget reproduces the tables on."""
+
+    logs: int
+    duration_s: int
+    preset: str
+    seeds: tuple[int, ...]
+    world_seed: int = 0
+    anchors_per_change: int = 12
+    anchor_spacing_s: float = 0.5
+    anchor_offset_s: float = 0.0  # the first anchor at the crossing, the others before it
+
+    @property
+    def hours(self) -> float:
+        return self.logs * self.duration_s / 3600
+
+
+REPRODUCTIONS: dict[str, Reproduction] = {
+    "paper": Reproduction(logs=42, duration_s=600, preset="paper", seeds=(0, 1, 2)),
+    "cpu": Reproduction(logs=18, duration_s=600, preset="fast", seeds=(0, 1, 2), anchors_per_change=13,
+                        anchor_spacing_s=0.45),
+    # six logs: a split by log needs a few per split, and a few minutes of driving hold few lane changes
+    "smoke": Reproduction(logs=6, duration_s=120, preset="fast", seeds=(0,), anchors_per_change=6),
+}
+
+
+def commands(out: Path, budget: str, workers: int) -> dict[str, list[str]]:
+    """The command of every stage, as argument lists (program first)."""
+    r = REPRODUCTIONS[budget]
+    nuplan, scenes, scenarios = out / "nuplan", out / "scenes", out / "lane_changes.parquet"
+    shards, report = out / "shards", out / "report"
+    w = str(workers)
+    return {
+        "synth": ["tofg-data", "synth", str(nuplan), "--logs", str(r.logs), "--duration-s", str(r.duration_s),
+                  "--seed", str(r.world_seed), "--workers", w],
+        "ingest": ["tofg-data", "ingest", str(nuplan / "nuplan-v1.1" / "splits" / "mini"), "--maps",
+                   str(nuplan / "maps"), "--out", str(scenes), "--workers", w],
+        "mine": ["tofg-data", "mine", str(scenes), "--kind", "lane-change", "--anchor-offset-s", f"{r.anchor_offset_s:g}",
+                 "--anchors-per-change", str(r.anchors_per_change), "--anchor-spacing-s", f"{r.anchor_spacing_s:g}",
+                 "--out", str(scenarios)],
+        "split": ["tofg-data", "split", str(scenarios), "--ratios", "0.7,0.15,0.15", "--seed", "0"],
+        "build": ["tofg-data", "build", str(scenes), str(scenarios), "--out", str(shards), "--preset", r.preset,
+                  "--workers", w],
+        "compare": ["tofg-model", "compare", "--shards", str(shards), "--out", str(report), "--models", "all",
+                    "--budget", budget, "--seeds", ",".join(map(str, r.seeds))],
+        "mine-random": ["tofg-data", "mine", str(scenes), "--kind", "random", "--spacing-s", "20", "--out",
+                        str(out / "random.parquet")],
+        "split-random": ["tofg-data", "split", str(out / "random.parquet"), "--previous", str(scenarios), "--seed", "0"],
+        **{f"simulate-{seed}": [
+            "tofg-model", "simulate", "--scenes", str(scenes), "--scenarios", str(out / "random.parquet"), "--split",
+            "test", "--num", "50", "--workers", w, "--planners", "expert,constant-velocity,idm", "--out",
+            str(out / "simulate" / f"seed-{seed}"), "--cache-dir", str(out / "simulate" / "_static"),
+            *[arg for m in SIMULATED_MODELS for arg in ("--checkpoint", str(report / "runs" / m / f"seed-{seed}" / "best.pt"))]]
+           for seed in r.seeds},
+    }
+
+
+def reproduce(out: Path, budget: str = "cpu", results: Path | None = None, workers: int = 2,
+              echo=print) -> Path:
+    """Run every unfinished stage into ``out`` and write ``RESULTS.md`` (and its pictures) into
+    ``results`` (default ``out``). Returns the path of RESULTS.md. A failing stage raises
+    ``subprocess.CalledProcessError`` after its output went to the terminal."""
+    if budget not in REPRODUCTIONS:
+        raise ValueError(f"unknown budget {budget!r}; choose one of {', '.join(REPRODUCTIONS)}")
+    out, results = Path(out), Path(results or out)
+    claim_folder(out, "tofg-model reproduce")  # before anything is written or removed in it
+    done = out / "_stages"
+    done.mkdir(parents=True, exist_ok=True)
+    bin_dir = Path(sys.executable).parent
+    for stage, argv in commands(out, budget, workers).items():
+        marker = done / f"{stage}.json"
+        if marker.exists():
+            echo(f"== {stage}: done before ({marker})")
+            continue
+        if stage == "synth":  # synth writes whole logs only from scratch: an unfinished world goes, if ours
+            remove_owned_folder(out / "nuplan")
+        echo(f"== {stage}: {' '.join(argv)}")
+        start = time.perf_counter()
+        _run_stage([str(bin_dir / argv[0]), *argv[1:]])
+        write_text_atomic(marker, json_text({"command": argv, "seconds": time.perf_counter() - start}) + "\n")
+    return write_results(out, budget, results)
+
+
+def _run_stage(argv: list[str]) -> None:
+    """Run one stage's command; ``CalledProcessError`` if it fails. Stopped on the way (SIGTERM made
+    a ``SystemExit`` here, or Ctrl-C), the stage gets SIGTERM, so that it stops its own workers, and
+    is waited for (killed after ``STAGE_GRACE_S``): nothing goes on writing into --out."""
+    process = subprocess.Popen(argv)
+    try:
+        returncode = process.wait()
+    except BaseException:
+        process.terminate()
+        try:
+            process.wait(STAGE_GRACE_S)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+        raise
+    if returncode:
+        raise subprocess.CalledProcessError(returncode, argv)
+
+
+def write_results(out: Path, budget: str, results: Path) -> Path:
+    """RESULTS.md from the finished stages of ``out``: the tables, the margins over the best
+    reference predictor, the learning curves, the data and the exact commands with their wall times."""
+    r = REPRODUCTIONS[budget]
+    report = out / "report"
+    names = stage_names(budget)
+    stages = {s: json.loads((out / "_stages" / f"{s}.json").read_text(encoding="utf-8")) for s in names}
+    compared = json.loads((report / "compare.json").read_text(encoding="utf-8"))
+    results.mkdir(parents=True, exist_ok=True)
+    for picture in ("compare.png", "curves.png", "compute.png"):
+        if (report / picture).exists():  # compute.png: not in a report made before it existed
+            shutil.copyfile(report / picture, results / picture)
+    with ShardSet.open(out / "shards") as shard_set:
+        per_split = {split: shard_set.__len__(split) for split in ("train", "val", "test") if split in shard_set.splits}
+    total_s = sum(s["seconds"] for s in stages.values())
+    lines = [
+        f"# Reproduction of the paper's Tables I, III and IV (`make reproduce BUDGET={budget}`)", "",
+        f"A synthetic nuPlan world of {r.logs} logs x {r.duration_s} s ({r.hours:.1f} hours of driving, seed "
+        f"{r.world_seed}); lane changes mined from geometry, {r.anchors_per_change} anchors per change every "
+        f"{r.anchor_spacing_s:g} s from the crossing back; split 70/15/15 by log; the `{r.preset}` TOFG preset. "
+        f"Samples: " + ", ".join(f"{k} {v:,}" for k, v in per_split.items()) + f". Training budget `{budget}` "
+        f"(`tofg_model/training/budget.py`). Wall time of the whole reproduction on this machine: {total_s / 60:.1f} minutes "
+        f"(compare {stages['compare']['seconds'] / 60:.1f}).", "",
+    ]
+    # compare.md's headings one level down, under this file's title
+    lines += [f"#{line}" if line.startswith("#") else line
+              for line in (report / "compare.md").read_text(encoding="utf-8").splitlines()]
+    lines += ["", "![validation ADE per epoch](curves.png)", ""]
+    if (results / "compute.png").exists():
+        lines += ["![validation ADE against training time](compute.png)", ""]
+    lines += ["![errors](compare.png)", ""]
+    lines += _against_the_paper({row["model"]: row for row in compared["rows"]}, compared["table_i"])
+    lines += _table_iv(out, r)
+    picture = out / "simulate" / f"seed-{r.seeds[0]}" / "simulate.png"
+    if picture.exists():
+        shutil.copyfile(picture, results / "simulate.png")
+        lines += [f"![one closed-loop drive, seed {r.seeds[0]}'s checkpoints](simulate.png)", ""]
+    if (results / "DISCUSSION.md").exists():
+        lines += ["", "Why the ordering is what it is, and where it departs from the paper: [DISCUSSION.md](DISCUSSION.md)."]
+    lines += ["", "## Commands, as run", "", "| stage | command | wall s |", "|---|---|---|"]
+    lines += [f"| {s} | `{' '.join(stages[s]['command'])}` | {stages[s]['seconds']:.0f} |" for s in names]
+    lines += [f"\n{s}: {stages[s]['note']}" for s in names if stages[s].get("note")]
+    path = results / "RESULTS.md"
+    write_text_atomic(path, "\n".join(lines) + "\n")
+    return path
+
+
+def stage_names(budget: str) -> tuple[str, ...]:
+    """Every stage of a budget, in order: the fixed ones, then one closed-loop run per seed."""
+    return tuple(commands(Path("."), budget, 1))
+
+
+def _table_iv(out: Path, r: Reproduction) -> list[str]:
+    """Table IV over the seeds' closed-loop runs, beside the reference planners, and the paper's
+    ordering beside the one found here."""
+    from tofg_model.simulation.report import across_seeds, correction_mode, summaries_by_model
+
+    paths = [out / "simulate" / f"seed-{seed}" / "simulate.json" for seed in r.seeds]
+    if not all(path.exists() for path in paths):
+        return ["## Table IV: closed-loop planning", "", "Not in this folder: its `simulate-*` stages have not "
+                "written their records.", ""]
+    records = [json.loads(path.read_text(encoding="utf-8")) for path in paths]
+    first = records[0]
+    ran = sum("runs" in result for result in first["results"])
+    goal = "the scene's mission goal" if first["config"].get("goal") == "mission" else "the end of the drive"
+    lines = ["## Table IV: closed-loop planning (`tofg-model simulate`)", "",
+             f"{ran} drives of {first['config']['duration_s']:g} s from the test logs (random anchors 20 s apart, "
+             f"drawn with seed {first['config']['seed']}), a replan every {first['config']['replan_s']:g} s, perfect "
+             f"tracking, agents replayed from the log, the auto-correction {correction_mode(first['config'])}, Table "
+             f"IV's goal {goal} (tofg_model/simulation/README.md); each model's checkpoints of every seed, the mean "
+             "over the seeds of "
+             "each seed's mean over the drives ± the spread over the seeds, and in brackets the spread over the drives "
+             "(a reference planner's seed spread is 0: the same drives every seed). Per-seed tables, with the nuPlan "
+             "metrics: `reproduce_out/<budget>/simulate/seed-*/simulate.md`.", "", across_seeds(records), "",
+             "Order here (best first, the mean over seeds) and in the paper:", "",
+             "| metric | here | paper |", "|---|---|---|"]
+    by_name = summaries_by_model(records)
+    present = [m for m in PAPER_TABLE_IV if m in by_name]
+    metrics = (("M_L2 max (yaw)", lambda s: s["table_iv"]["l2_yaw_max"], False),
+               ("M_L2 mean (yaw)", lambda s: s["table_iv"]["l2_yaw_mean"], False),
+               ("M_dist2goal mean", lambda s: s["table_iv"]["goal_mean_m"], False),
+               ("M_prog2goal relative", lambda s: s["table_iv"]["progress_to_goal_ratio"], True),
+               ("M_prog2exp ratio", lambda s: s["nuplan"]["progress along the expert route, ratio"], True),
+               # not like for like: here the CPU rebuild plus CPU inference, in the paper a GPU inference time
+               ("time per replan (here CPU rebuild + inference; paper GPU inference)",
+                lambda s: s["replan_latency_s"]["total"]["mean"], False))
+    for i, (metric, value, higher) in enumerate(metrics):
+        mean = {m: float(sum(value(s) for s in by_name[m]) / len(by_name[m])) for m in present}
+        here = " < ".join(sorted(present, key=lambda m: -mean[m] if higher else mean[m]))
+        paper = " < ".join(sorted(present, key=lambda m: -PAPER_TABLE_IV[m][i] if higher else PAPER_TABLE_IV[m][i]))
+        lines.append(f"| {metric} | {here} | {paper} |")
+    lines += ["", "(`<` reads \"better than\".) The paper's Table IV: " + "; ".join(
+        f"{m} {', '.join(f'{v:g}' for v in values)}" for m, values in PAPER_TABLE_IV.items()) + ".", ""]
+    return lines
+
+
+def _against_the_paper(rows: dict[str, dict], table_i: bool) -> list[str]:
+    """The paper's Tables III and I beside the orderings found here (absolute errors do not carry
+    over: another world, other sizes; the order of the models is what can be compared)."""
+    lines = ["## Against the paper", "",
+             "The paper's numbers are on nuPlan mini; these are on a synthetic world, so only the order of the "
+             "models compares. Order by mean test error here (best first) and in the paper:", "",
+             "| table | metric | here | paper |", "|---|---|---|---|"]
+    for table, models in (("III", PAPER_TABLE_III), ("I", PAPER_TABLE_I if table_i else {})):
+        present = [m for m in models if m in rows]
+        if len(present) < 2:
+            continue
+        for i, metric in enumerate(("ade", "ahe", "fde", "fhe")):
+            here = " < ".join(sorted(present, key=lambda m: rows[m][metric]))
+            paper = " < ".join(sorted(present, key=lambda m: models[m][i]))
+            lines.append(f"| {table} | {metric.upper()} | {here} | {paper} |")
+    for table, models in (("III", PAPER_TABLE_III), ("I", PAPER_TABLE_I)):
+        lines += ["", f"The paper's Table {table} (ADE m, AHE rad, FDE m, FHE rad): " + "; ".join(
+            f"{m} {', '.join(f'{v:g}' for v in values)}" for m, values in models.items()) + "."]
+    return lines
