@@ -230,7 +230,8 @@ class TofgGat(nn.Module):
 
     def ego_embedding(self, h: Tensor, batch: TofgBatch) -> Tensor:
         """h_ego (B, hidden): ``ego_query``, plus with ``ego_history`` the projection of the ego's
-        nodes in each of the ``history_frames`` frames (mean per frame, 0 where it has none)."""
+        nodes in each of the ``history_frames`` frames (mean per frame, 0 where it has none), plus
+        with ``ego_track`` the MLP of its logged track (``track_features``)."""
         h_ego = self.ego_query(h, batch)
         frames, samples = self.config.history_frames, batch.num_samples
         if self.ego_history is not None:
