@@ -51,6 +51,17 @@ def first_rows(batch_vector: torch.Tensor, num_samples: int) -> torch.Tensor:
     return torch.cumsum(counts, 0) - counts
 
 
+def ego_track_features(batch: TofgBatch, scale: torch.Tensor | None = None) -> torch.Tensor:
+    """The ego's ``agent_history`` rows (each sample's first agent), each feature times ``scale``
+    (None: as stored), zero where not valid, followed by the valid flags: (B, T * (features + 1))."""
+    rows = first_rows(batch.agent_batch, batch.num_samples)
+    history = batch.agent_history.index_select(0, rows)
+    valid = batch.agent_valid.index_select(0, rows).to(history.dtype)
+    if scale is not None:
+        history = history * scale
+    return torch.cat([(history * valid[..., None]).flatten(1), valid], 1)
+
+
 def collate(samples: Sequence[dict[str, np.ndarray]]) -> TofgBatch:
     """One batch from materialised samples (keys of ``tofg_data.tofg.sample.TENSORS``)."""
     if not samples:

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from tofg_model.data.batch import TofgBatch, first_rows
+from tofg_model.data.batch import TofgBatch, ego_track_features
 from tofg_model.diagnostics.activations import ActivationRecorder, ReluSite
 from tofg_model.diagnostics.probes import probe_r2
 from tofg_model.models.prior import history_prior
@@ -87,12 +87,6 @@ def _deviation(batch: TofgBatch, steps: int) -> Tensor:
     return (batch.target[..., :2] - history_prior(batch, steps)[..., :2]).flatten(1)
 
 
-def _ego_history(batch: TofgBatch) -> Tensor:
-    rows = first_rows(batch.agent_batch, batch.num_samples)
-    history = batch.agent_history.index_select(0, rows) * batch.agent_valid.index_select(0, rows)[..., None]
-    return torch.cat([history.flatten(1), batch.agent_valid.index_select(0, rows).to(history.dtype)], 1)
-
-
 def _ego_nodes_every_frame(batch: TofgBatch, frames: int) -> Tensor:
     """Per sample, the mean raw features of the nodes the ego occupies in each frame, oldest first,
     concatenated (B, frames * features)."""
@@ -137,7 +131,7 @@ class _Features:
         """Record the model-free features of ``batch``; the hooks add the rest during its forward."""
         self._batch = batch
         self._add("target deviation", _deviation(batch, steps))
-        self._add("ego agent_history", _ego_history(batch))
+        self._add("ego agent_history", ego_track_features(batch))
         if self.name == "tofg-gat":
             self._add("ego TOFG nodes, current frame",
                       segment_mean(batch.x.index_select(0, batch.ego_nodes), batch.ego_batch, batch.num_samples))

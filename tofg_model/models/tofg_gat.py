@@ -15,7 +15,7 @@ import torch
 from torch import Tensor, nn
 
 from tofg_data.tofg.sample import AGENT_FEATURES, FEATURE, NODE_FEATURES, EdgeType
-from tofg_model.data.batch import TofgBatch, first_rows
+from tofg_model.data.batch import TofgBatch, ego_track_features
 from tofg_model.models.model_config import ModelConfig
 from tofg_model.models.graph_layer import (AGGREGATIONS, EDGE_KERNELS, GRAPH_IMPLS, TofgGraphLayer, group_edges,
                                            use_fused_kernel)
@@ -245,13 +245,11 @@ class TofgGat(nn.Module):
     def track_features(self, batch: TofgBatch) -> Tensor:
         """The ego's ``agent_history`` rows (the first agent of each sample), scaled like the node
         features, zero where not valid, with the valid flags: (B, history_frames * 8)."""
-        rows = first_rows(batch.agent_batch, batch.num_samples)
-        valid = batch.agent_valid.index_select(0, rows).to(batch.agent_history.dtype)
-        history = batch.agent_history.index_select(0, rows) * self.track_scale * valid[..., None]
-        if history.shape[1] != self.config.history_frames:
-            raise ValueError(f"TOFG-GAT ego_track: the samples carry {history.shape[1]} history frames, "
+        frames = batch.agent_history.shape[1]
+        if frames != self.config.history_frames:
+            raise ValueError(f"TOFG-GAT ego_track: the samples carry {frames} history frames, "
                              f"the model reads history_frames={self.config.history_frames}")
-        return torch.cat([history.flatten(1), valid], 1)
+        return ego_track_features(batch, self.track_scale)
 
     def attention_inputs(self, h: Tensor, h_ego: Tensor) -> tuple[Tensor, Tensor]:
         """The query (B, hidden) and the nodes (N, hidden) the cross-attention reads: h_ego and h,
