@@ -350,6 +350,43 @@ def split(
 
 
 @app.command()
+def perturb(
+    scenarios: list[Path] = typer.Argument(..., help="Split scenario tables (tofg-data split), e.g. lane changes "
+                                            "and random anchors split with --previous; their rows are joined."),
+    out: Path = typer.Option(..., "--out", help="The joined table with the perturbed copies (Parquet)."),
+    copies: int = typer.Option(1, "--copies", min=1, max=16, help="Perturbed copies of each chosen row."),
+    min_lateral_m: float = typer.Option(0.5, "--min-lateral-m", min=0.0, max=5.0,
+                                        help="Smallest sideways displacement of the ego at the anchor."),
+    max_lateral_m: float = typer.Option(1.5, "--max-lateral-m", min=0.0, max=5.0,
+                                        help="Largest sideways displacement of the ego at the anchor."),
+    splits: str = typer.Option("train", "--splits", help="Splits whose rows get copies, comma-separated "
+                               "(train only by default: validation and test measure on logged drives)."),
+    seed: int = typer.Option(0, "--seed", **SEED_RANGE, help="Seed of the displacements (hashed per row)."),
+) -> None:
+    """Join split scenario tables and add perturbed copies of their training rows.
+
+    ChauffeurNet's synthesised perturbations: a copy's ego is displaced sideways at the anchor
+    (a size uniform in [--min-lateral-m, --max-lateral-m], a random side), building up smoothly
+    over the history and gone 3 s into the future, so a planner trained on it learns to steer back
+    onto its line, which open-loop data never shows. build reads the perturb_lateral_m column."""
+    from tofg_data.augment import PerturbConfig, perturb_tables
+
+    try:
+        config = PerturbConfig(copies=copies, min_lateral_m=min_lateral_m, max_lateral_m=max_lateral_m,
+                               splits=tuple(s.strip() for s in splits.split(",") if s.strip()), seed=seed)
+    except ValueError as exc:  # each message starts with the flag it is about
+        flag, _, reason = str(exc).partition(" ")
+        raise OptionError(flag, reason) from None
+    report = perturb_tables(scenarios, out, config)
+    table = _table(f"{report.rows_in} scenarios ({report.duplicates} duplicates dropped) + {report.perturbed} "
+                   f"perturbed copies (mean |displacement| {report.mean_abs_lateral_m:.2f} m) -> {out}",
+                   ("split", "scenarios", "perturbed copies"), text=("split",))
+    for split_name, (rows, added) in report.per_split.items():
+        table.add_row(split_name, str(rows), str(added))
+    console.print(table)
+
+
+@app.command()
 def stats(
     dbs: list[Path] = typer.Argument(..., help="Log DB files (.db) or folders of them."),
     maps: Path | None = typer.Option(None, "--maps", help="Maps root, to count intersections traversed."),

@@ -11,8 +11,10 @@ from pathlib import Path
 import polars as pl
 
 from tofg_data.atomic_files import json_text
+from tofg_data.augment.perturbed_copies import PERTURBATION_COLUMN
 
 REQUIRED_COLUMNS = ("log", "location", "anchor_token", "anchor_timestamp_us", "kind", "split")
+OPTIONAL_COLUMNS = (PERTURBATION_COLUMN,)  # kept when the table has them (tofg-data perturb)
 SHARD_SUFFIX = ".tofg"
 
 
@@ -45,9 +47,12 @@ def read_scenarios(path: Path, splits: tuple[str, ...]) -> pl.DataFrame:
         raise ValueError(f"{path}: no scenarios in split(s) {', '.join(splits)}; "
                          f"the table has {', '.join(sorted(df['split'].unique().to_list()))}")
     order = {s: i for i, s in enumerate(splits)}
-    return (df.select(REQUIRED_COLUMNS).filter(pl.col("split").is_in(list(splits)))
+    # a table without the optional columns plans exactly as before they existed (same shard keys)
+    optional = [c for c in OPTIONAL_COLUMNS if c in df.columns]
+    return (df.select(*REQUIRED_COLUMNS, *optional).filter(pl.col("split").is_in(list(splits)))
             .with_columns(pl.col("split").replace_strict(order, return_dtype=pl.Int64).alias("_order"))
-            .sort(["_order", "log", "anchor_timestamp_us", "anchor_token", "kind"]).drop("_order"))
+            .sort(["_order", "log", "anchor_timestamp_us", "anchor_token", "kind", *optional], nulls_last=False)
+            .drop("_order"))
 
 
 def plan_shards(scenarios: pl.DataFrame, samples_per_shard: int) -> list[ShardPlan]:
