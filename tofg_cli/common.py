@@ -69,7 +69,7 @@ def _stage_failed(error: Any) -> str:
 # named on the command line: shards, checkpoints, configs, scenes, logs; all ValueErrors), or a
 # named file is not there. 1: the work ran and failed on the way (a file operation, a download, a
 # full disk, a stage of reproduce). Commands that report a result with problems (verify, build,
-# ingest) exit 1 themselves; an interrupted run exits 130.
+# ingest) exit 1 themselves; an interrupted run exits 128 + the signal (130 Ctrl-C, 143 SIGTERM).
 ERRORS: tuple[tuple[type[BaseException], int, Callable[[BaseException], str]], ...] = (
     (subprocess.CalledProcessError, 1, _stage_failed),
     (FileNotFoundError, 2, describe),

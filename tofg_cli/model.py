@@ -130,7 +130,7 @@ def train(
     except TrainingInterrupted as stopped:
         if os.environ.get("RANK", "0") == "0":  # under torchrun every rank stops; one says so
             console.print(f"[yellow]{escape(str(stopped))}[/yellow]")
-        raise typer.Exit(130) from None
+        raise typer.Exit(stopped.exit_code) from None
 
 
 @app.command()
@@ -240,7 +240,7 @@ def compare(
                              cache_max_bytes=cache_max_bytes(cache_max_gb), console=console)
     except TrainingInterrupted as stopped:  # the run in progress saved its last.pt: the same command resumes
         console.print(f"[yellow]{escape(stopped.progress)}[/yellow]; run the same compare again to resume")
-        raise typer.Exit(130) from None
+        raise typer.Exit(stopped.exit_code) from None
     console.print(report.markdown.read_text(encoding="utf-8"))
     written = [p for p in (report.markdown, report.json, report.picture, report.curves, report.compute)
                if p is not None]

@@ -133,13 +133,16 @@ class TrainResult:
 
 
 class TrainingInterrupted(Exception):
-    """The run stopped on a signal after saving ``last.pt``; ``--resume`` continues it."""
+    """The run stopped on a signal after saving ``last.pt``; ``--resume`` continues it.
+    ``exit_code``: 128 + the signal, the shell's convention (130 for Ctrl-C, 143 for SIGTERM, what a
+    batch scheduler sends); a rank stopped because another rank was signalled says 130."""
 
-    def __init__(self, path: Path, epoch: int, batches_done: int) -> None:
+    def __init__(self, path: Path, epoch: int, batches_done: int, signum: int = signal.SIGINT) -> None:
         # where the run stopped, for a caller that says itself how to continue (compare reruns)
         self.progress = f"interrupted in epoch {epoch + 1} after {batches_done} batches; saved {path}"
         super().__init__(f"{self.progress}; continue with --resume")
         self.path, self.epoch, self.batches_done = path, epoch, batches_done
+        self.exit_code = 128 + int(signum)
 
 
 def run_config(out: Path, options: Mapping[str, Any], resume: bool) -> TrainConfig:
@@ -164,6 +167,7 @@ class StopRequests:
 
     def __init__(self) -> None:
         self.requested = False
+        self.signum = signal.SIGINT  # the first signal that asked to stop (SIGINT if none did here)
         self._interrupted = False
         self._previous: dict[int, Any] = {}
 
@@ -172,6 +176,8 @@ class StopRequests:
             if self._interrupted:
                 raise KeyboardInterrupt
             self._interrupted = True
+        if not self.requested:
+            self.signum = signum
         self.requested = True
 
     def __enter__(self) -> StopRequests:
@@ -223,7 +229,7 @@ def _train(shards: str | Path, out: Path, config: TrainConfig | None, resume: bo
                     break  # converged: no better validation loss for `patience` epochs
                 run.train_epoch(epoch, bars, stops)
                 if dist.any(stops.requested):  # a signal during validation: the epoch's last.pt is written
-                    raise TrainingInterrupted(out / LAST, epoch + 1, 0)
+                    raise TrainingInterrupted(out / LAST, epoch + 1, 0, stops.signum)
         has_test = config.test_split in shard_set.splits and shard_set.__len__(config.test_split) > 0
     if run.best["epoch"] == 0:  # every epoch's validation loss was NaN or infinite: there is no best.pt
         raise ValueError(f"{out}: the validation loss was not finite in any of {run.progress['epoch']} epochs "
@@ -335,7 +341,7 @@ class _Run:
                 progress.update(train_loss_sum=sums[0].item(), train_samples=int(sums[1].item()))
                 if dist.is_main:
                     save_checkpoint(self.out / LAST, self.state())
-                raise TrainingInterrupted(self.out / LAST, epoch, step + 1)
+                raise TrainingInterrupted(self.out / LAST, epoch, step + 1, stops.signum)
         progress["seconds"] += time.perf_counter() - tick
 
         loss_sum, samples = self.loss_totals().tolist()

@@ -10,6 +10,7 @@ import errno
 import json
 import math
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -131,6 +132,21 @@ def test_compare_says_how_to_continue_after_an_interrupt(shard_root, tmp_path, m
                                       "--models", "tofg-gat", "--budget", "smoke", "--device", "cpu"])
     text = " ".join(result.output.split())
     assert result.exit_code == 130 and "run the same compare again to resume" in text and "--resume" not in text
+
+
+def test_a_run_stopped_by_sigterm_exits_143(shard_root, tmp_path, monkeypatch):
+    """What a batch scheduler sends: 128 + 15, as every other command, after last.pt is saved."""
+    def stopped(*args, **kwargs):
+        raise train_module.TrainingInterrupted(tmp_path / "last.pt", 0, 2, signal.SIGTERM)
+
+    monkeypatch.setattr("tofg_model.experiments.compare.train", stopped)
+    monkeypatch.setattr("tofg_model.training.train.train", stopped)
+    compare = CliRunner().invoke(app, ["compare", "--shards", str(shard_root), "--out", str(tmp_path / "report"),
+                                       "--models", "tofg-gat", "--budget", "smoke", "--device", "cpu"])
+    assert compare.exit_code == 143, compare.output
+    trained = CliRunner().invoke(app, ["train", "--shards", str(shard_root), "--out", str(tmp_path / "run"),
+                                       "--budget", "smoke", "--device", "cpu"])
+    assert trained.exit_code == 143 and "continue with --resume" in " ".join(trained.output.split())
 
 
 def test_a_fused_edge_kernel_without_a_compiler_is_named(tmp_path):

@@ -217,9 +217,10 @@ def test_interrupted_run_resumes_to_the_weights_of_an_uninterrupted_one(shard_ro
 def test_stop_requests_wait_for_the_step_but_a_second_ctrl_c_does_not():
     before = signal.getsignal(signal.SIGTERM)
     with StopRequests() as stops:
+        assert stops.signum == signal.SIGINT and not stops.requested
         os.kill(os.getpid(), signal.SIGTERM)
         os.kill(os.getpid(), signal.SIGTERM)  # torchrun's, after a Ctrl-C: still a request
-        assert stops.requested
+        assert stops.requested and stops.signum == signal.SIGTERM  # the run will exit 143
         os.kill(os.getpid(), signal.SIGINT)
         with pytest.raises(KeyboardInterrupt):
             os.kill(os.getpid(), signal.SIGINT)
