@@ -2,7 +2,10 @@
 one command: synth -> ingest -> mine lane changes -> split 70/15/15 by log -> build shards ->
 compare every model and the reference predictors over several seeds -> closed loop (Table IV):
 random 20 s drives of the test logs (``mine`` random anchors 20 s apart, ``split`` keeping each
-log's split), every seed's checkpoints and the reference planners -> ``RESULTS.md``.
+log's split), every seed's checkpoints and the reference planners -> the planners trained for the
+closed loop (lane changes, random anchors every 2 s and a perturbed copy of every training row:
+``tofg-data perturb``; the same logs in the same splits), compared and driven on the same drives ->
+``RESULTS.md``, whose Table IV is theirs, beside the Table III checkpoints on the same drives.
 
 Each stage runs as the command a user would type (they are listed in RESULTS.md exactly as run) and
 leaves ``OUT/_stages/<stage>.json`` when it finishes: a rerun skips finished stages and resumes the
@@ -63,6 +66,10 @@ class Reproduction:
     anchors_per_change: int = 12
     anchor_spacing_s: float = 0.5
     anchor_offset_s: float = 0.0  # the first anchor at the crossing, the others before it
+    # the planners of Table IV (trained for the closed loop) and their epochs (None: the budget's)
+    planning_models: tuple[str, ...] = SIMULATED_MODELS
+    planning_epochs: int | None = None
+    planning_spacing_s: float = 6.0  # random anchors of the planning table
 
     @property
     def hours(self) -> float:
@@ -71,10 +78,14 @@ class Reproduction:
 
 REPRODUCTIONS: dict[str, Reproduction] = {
     "paper": Reproduction(logs=42, duration_s=600, preset="paper", seeds=(0, 1, 2)),
+    # the planners: the two models Table IV's claim rests on here (TOFG-GAT and the best Table III
+    # baseline), one epoch of a planning table three times the lane changes' size: the steps of
+    # Table III's three epochs, so each planner costs what its Table III run did
     "cpu": Reproduction(logs=18, duration_s=600, preset="fast", seeds=(0, 1, 2), anchors_per_change=13,
-                        anchor_spacing_s=0.45),
+                        anchor_spacing_s=0.45, planning_models=("tofg-gat", "lanegcn"), planning_epochs=1),
     # six logs: a split by log needs a few per split, and a few minutes of driving hold few lane changes
-    "smoke": Reproduction(logs=6, duration_s=120, preset="fast", seeds=(0,), anchors_per_change=6),
+    "smoke": Reproduction(logs=6, duration_s=120, preset="fast", seeds=(0,), anchors_per_change=6,
+                          planning_models=("tofg-gat",), planning_spacing_s=12.0),
 }
 
 
@@ -83,7 +94,18 @@ def commands(out: Path, budget: str, workers: int) -> dict[str, list[str]]:
     r = REPRODUCTIONS[budget]
     nuplan, scenes, scenarios = out / "nuplan", out / "scenes", out / "lane_changes.parquet"
     shards, report = out / "shards", out / "report"
+    planning_random, planning = out / "planning_random.parquet", out / "planning.parquet"
+    seeds = ",".join(map(str, r.seeds))
     w = str(workers)
+
+    def simulate(seed: int, runs: Path, folder: str, models: tuple[str, ...]) -> list[str]:
+        return ["tofg-model", "simulate", "--scenes", str(scenes), "--scenarios", str(out / "random.parquet"),
+                "--split", "test", "--num", "50", "--workers", w, "--planners", "expert,constant-velocity,idm",
+                "--out", str(out / folder / f"seed-{seed}"), "--cache-dir", str(out / "simulate" / "_static"),
+                *[arg for m in models for arg in ("--checkpoint", str(runs / m / f"seed-{seed}" / "best.pt"))]]
+
+    epochs = [] if r.planning_epochs is None else ["--epochs", str(r.planning_epochs)]
+
     return {
         "synth": ["tofg-data", "synth", str(nuplan), "--logs", str(r.logs), "--duration-s", str(r.duration_s),
                   "--seed", str(r.world_seed), "--workers", w],
@@ -96,16 +118,24 @@ def commands(out: Path, budget: str, workers: int) -> dict[str, list[str]]:
         "build": ["tofg-data", "build", str(scenes), str(scenarios), "--out", str(shards), "--preset", r.preset,
                   "--workers", w],
         "compare": ["tofg-model", "compare", "--shards", str(shards), "--out", str(report), "--models", "all",
-                    "--budget", budget, "--seeds", ",".join(map(str, r.seeds))],
+                    "--budget", budget, "--seeds", seeds],
         "mine-random": ["tofg-data", "mine", str(scenes), "--kind", "random", "--spacing-s", "20", "--out",
                         str(out / "random.parquet")],
         "split-random": ["tofg-data", "split", str(out / "random.parquet"), "--previous", str(scenarios), "--seed", "0"],
-        **{f"simulate-{seed}": [
-            "tofg-model", "simulate", "--scenes", str(scenes), "--scenarios", str(out / "random.parquet"), "--split",
-            "test", "--num", "50", "--workers", w, "--planners", "expert,constant-velocity,idm", "--out",
-            str(out / "simulate" / f"seed-{seed}"), "--cache-dir", str(out / "simulate" / "_static"),
-            *[arg for m in SIMULATED_MODELS for arg in ("--checkpoint", str(report / "runs" / m / f"seed-{seed}" / "best.pt"))]]
-           for seed in r.seeds},
+        **{f"simulate-{seed}": simulate(seed, report / "runs", "simulate", SIMULATED_MODELS) for seed in r.seeds},
+        # the planners of Table IV: lane changes, random anchors (stops, lights, following) and a perturbed
+        # copy of each training row (ChauffeurNet), every log in its Table III split
+        "mine-planning": ["tofg-data", "mine", str(scenes), "--kind", "random", "--spacing-s",
+                          f"{r.planning_spacing_s:g}", "--seed", "1", "--out", str(planning_random)],
+        "split-planning": ["tofg-data", "split", str(planning_random), "--previous", str(scenarios), "--seed", "0"],
+        "perturb": ["tofg-data", "perturb", str(scenarios), str(planning_random), "--out", str(planning), "--seed", "0"],
+        "build-planning": ["tofg-data", "build", str(scenes), str(planning), "--out", str(out / "planning_shards"),
+                           "--preset", r.preset, "--workers", w],
+        "compare-planning": ["tofg-model", "compare", "--shards", str(out / "planning_shards"), "--out",
+                             str(out / "planning_report"), "--models", ",".join(r.planning_models), "--budget", budget,
+                             *epochs, "--seeds", seeds],
+        **{f"simulate-planning-{seed}": simulate(seed, out / "planning_report" / "runs", "simulate_planning",
+                                                 r.planning_models) for seed in r.seeds},
     }
 
 
@@ -186,11 +216,17 @@ def write_results(out: Path, budget: str, results: Path) -> Path:
         lines += ["![validation ADE against training time](compute.png)", ""]
     lines += ["![errors](compare.png)", ""]
     lines += _against_the_paper({row["model"]: row for row in compared["rows"]}, compared["table_i"])
-    lines += _table_iv(out, r)
-    picture = out / "simulate" / f"seed-{r.seeds[0]}" / "simulate.png"
+    lines += _table_iv(out, r, "simulate_planning", "## Table IV: closed-loop planning (`tofg-model simulate`)",
+                       f"the planners trained for the closed loop ({', '.join(r.planning_models)}; `planning_report`: "
+                       f"lane changes, random anchors every {r.planning_spacing_s:g} s and a perturbed copy of every "
+                       "training row, `tofg-data perturb`" + (f"; {r.planning_epochs} epoch(s)" if r.planning_epochs
+                                                               else "") + ")")
+    lines += _table_iv(out, r, "simulate", "### The same drives, planned by the Table III checkpoints",
+                       "the Table III checkpoints, trained on lane changes alone")
+    picture = out / "simulate_planning" / f"seed-{r.seeds[0]}" / "simulate.png"
     if picture.exists():
         shutil.copyfile(picture, results / "simulate.png")
-        lines += [f"![one closed-loop drive, seed {r.seeds[0]}'s checkpoints](simulate.png)", ""]
+        lines += [f"![one closed-loop drive, seed {r.seeds[0]}'s planners](simulate.png)", ""]
     if (results / "DISCUSSION.md").exists():
         lines += ["", "Why the ordering is what it is, and where it departs from the paper: [DISCUSSION.md](DISCUSSION.md)."]
     lines += ["", "## Commands, as run", "", "| stage | command | wall s |", "|---|---|---|"]
@@ -206,20 +242,20 @@ def stage_names(budget: str) -> tuple[str, ...]:
     return tuple(commands(Path("."), budget, 1))
 
 
-def _table_iv(out: Path, r: Reproduction) -> list[str]:
-    """Table IV over the seeds' closed-loop runs, beside the reference planners, and the paper's
-    ordering beside the one found here."""
+def _table_iv(out: Path, r: Reproduction, folder: str, title: str, planners: str) -> list[str]:
+    """Table IV over the seeds' closed-loop runs in ``out / folder`` (``planners`` says whose
+    checkpoints drove), beside the reference planners, and the paper's ordering beside the one found
+    here."""
     from tofg_model.simulation.report import across_seeds, correction_mode, summaries_by_model
 
-    paths = [out / "simulate" / f"seed-{seed}" / "simulate.json" for seed in r.seeds]
+    paths = [out / folder / f"seed-{seed}" / "simulate.json" for seed in r.seeds]
     if not all(path.exists() for path in paths):
-        return ["## Table IV: closed-loop planning", "", "Not in this folder: its `simulate-*` stages have not "
-                "written their records.", ""]
+        return [title, "", f"Not in this folder: the stages that write `{folder}/seed-*` have not run.", ""]
     records = [json.loads(path.read_text(encoding="utf-8")) for path in paths]
     first = records[0]
     ran = sum("runs" in result for result in first["results"])
     goal = "the scene's mission goal" if first["config"].get("goal") == "mission" else "the end of the drive"
-    lines = ["## Table IV: closed-loop planning (`tofg-model simulate`)", "",
+    lines = [title, "", f"Planned by {planners}. "
              f"{ran} drives of {first['config']['duration_s']:g} s from the test logs (random anchors 20 s apart, "
              f"drawn with seed {first['config']['seed']}), a replan every {first['config']['replan_s']:g} s, perfect "
              f"tracking, agents replayed from the log, the auto-correction {correction_mode(first['config'])}, Table "
@@ -227,7 +263,7 @@ def _table_iv(out: Path, r: Reproduction) -> list[str]:
              "over the seeds of "
              "each seed's mean over the drives ± the spread over the seeds, and in brackets the spread over the drives "
              "(a reference planner's seed spread is 0: the same drives every seed). Per-seed tables, with the nuPlan "
-             "metrics: `reproduce_out/<budget>/simulate/seed-*/simulate.md`.", "", across_seeds(records), "",
+             f"metrics: `reproduce_out/<budget>/{folder}/seed-*/simulate.md`.", "", across_seeds(records), "",
              "Order here (best first, the mean over seeds) and in the paper:", "",
              "| metric | here | paper |", "|---|---|---|"]
     by_name = summaries_by_model(records)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 
+import polars as pl
 from typer.testing import CliRunner
 
 from tofg_cli.model import app
@@ -20,6 +21,14 @@ def test_smoke_reproduction_runs_end_to_end_and_resumes(tmp_path):
     assert "### Table III: trajectory prediction" in text and "### Table I: LaneGCN attention orders" in text
     assert "## Against the paper" in text and "## Commands, as run" in text
     assert "## Table IV: closed-loop planning" in text and "| M_prog2exp ratio |" in text
+    planned = text.split("## Table IV: closed-loop planning")[1]
+    assert "Planned by the planners trained for the closed loop" in planned
+    assert "### The same drives, planned by the Table III checkpoints" in planned
+    assert planned.count("| M_prog2exp ratio |") == 2  # both tables are there, not a placeholder
+    assert (out / "planning_report" / "runs" / "tofg-gat" / "seed-0" / "best.pt").exists()
+    perturbed = pl.read_parquet(out / "planning.parquet")
+    assert (perturbed.filter(pl.col("split") == "train")["perturb_lateral_m"] != 0).sum() * 2 == \
+        perturbed.filter(pl.col("split") == "train").height
     for stage in stage_names("smoke"):
         marker = json.loads((out / "_stages" / f"{stage}.json").read_text())
         assert f"| {stage} | `{' '.join(marker['command'])}` |" in text
