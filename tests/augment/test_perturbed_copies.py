@@ -113,3 +113,37 @@ def test_the_command_writes_the_table_and_refuses_bad_input(tmp_path) -> None:
     splits = CliRunner().invoke(app, ["perturb", str(a), "--out", str(tmp_path / "o.parquet"), "--splits", "dev"])
     assert splits.exit_code == 2 and "--splits" in splits.output
     assert not (tmp_path / "o.parquet").exists()
+
+
+def test_build_displaces_the_copies_and_inspect_counts_them(exact_scenes, tmp_path) -> None:
+    """End to end: mine, split, perturb, build; each copy is its original's sample with the ego moved."""
+    from tofg_data.dataset.inspection import inspect_shards
+    from tofg_data.dataset.run import BuildConfig, build_shards
+    from tofg_data.mining.mine import MineConfig, mine
+    from tofg_data.shards.shard_set import ShardSet
+    from tofg_data.tofg.config import preset
+    from tofg_data.tofg.sample import decode_provenance
+
+    rows = mine(exact_scenes, MineConfig(kind="random", spacing_s=10.0, seed=2)).scenarios.with_columns(
+        pl.lit("train").alias("split"))
+    out, report = with_perturbed_copies([("random", rows)], PerturbConfig())
+    path = tmp_path / "planning.parquet"
+    out.write_parquet(path)
+    summary = build_shards(exact_scenes, path, tmp_path / "shards", BuildConfig(tofg=preset("fast"), splits=("train",)))
+    assert summary.failures == 0 and sum(s.samples for s in summary.shards) == 2 * rows.height
+    stats = inspect_shards(tmp_path / "shards").splits[0]
+    applied = out.filter(pl.col(PERTURBATION_COLUMN) != 0)
+    with ShardSet.open(tmp_path / "shards") as shards:
+        samples = [shards.get("train", i) for i in range(len(shards))]
+    provenance = [decode_provenance(s["provenance"]) for s in samples]
+    moved = [p for p in provenance if p.get(PERTURBATION_COLUMN)]
+    # a copy of a standing ego is not displaced (perturbation.py): it counts as a plain sample
+    assert 0 < len(moved) <= applied.height and stats.kinds == {"random": len(samples) - len(moved),
+                                                                 "random perturbed": len(moved)}
+    by_token = {}
+    for p, s in zip(provenance, samples):
+        by_token.setdefault(p["anchor_token"], []).append((p.get(PERTURBATION_COLUMN, 0.0), s))
+    for pairs in by_token.values():
+        (plain_d, plain), (moved_d, copy) = sorted(pairs, key=lambda pair: abs(pair[0]))
+        if moved_d:
+            assert plain_d == 0 and not np.array_equal(plain["target"], copy["target"])

@@ -1,5 +1,5 @@
 """`tofg-data inspect`: what a shard set holds, from its manifest and (a bounded number of) its
-samples: counts per split and scenario kind, nodes and edges per sample, bytes per sample, the
+samples: counts per split and scenario kind (perturbed copies apart), nodes and edges per sample, bytes per sample, the
 config and where the data came from."""
 
 from __future__ import annotations
@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tofg_data.augment.perturbed_copies import PERTURBATION_COLUMN
 from tofg_data.shards.manifest import Manifest
 from tofg_data.shards.shard_set import DEFAULT_CACHE_MAX_BYTES, ShardSet
 from tofg_data.tofg.factorised import materialiser
@@ -60,7 +61,8 @@ def inspect_shards(location: str | Path, max_samples: int = 2000, cache_dir: Pat
             sample = shard_set.get(split, index, transform=transform)
             frames = sample["agent_valid"].shape[1]
             provenance = decode_provenance(sample["provenance"])
-            kinds[provenance.get("kind", "")] += 1
+            kind = provenance.get("kind", "")
+            kinds[f"{kind} perturbed" if provenance.get(PERTURBATION_COLUMN) else kind] += 1
             locations[str(provenance.get("location", ""))] += 1
             nodes.append(len(sample["node_features"]) // frames)
             all_nodes.append(len(sample["node_features"]))

@@ -85,7 +85,7 @@ REPRODUCTIONS: dict[str, Reproduction] = {
                         anchor_spacing_s=0.45, planning_models=("tofg-gat", "lanegcn"), planning_epochs=1),
     # six logs: a split by log needs a few per split, and a few minutes of driving hold few lane changes
     "smoke": Reproduction(logs=6, duration_s=120, preset="fast", seeds=(0,), anchors_per_change=6,
-                          planning_models=("tofg-gat",), planning_spacing_s=12.0),
+                          planning_models=("tofg-gat",), planning_spacing_s=30.0),
 }
 
 
