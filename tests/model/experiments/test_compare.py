@@ -93,7 +93,11 @@ def test_results_md_holds_the_tables_curves_and_commands(shards, report, tmp_pat
     path = write_results(out, "smoke", tmp_path / "results")
     text = path.read_text()
     assert text.startswith("# Reproduction of the paper's Tables I, III and IV (`make reproduce BUDGET=smoke`)")
-    assert "## Table IV: closed-loop planning\n\nNot in this folder" in text  # no simulate records were made here
+    # no simulate records were made here: both Table IV sections say so, naming the folder they read
+    assert "## Table IV: closed-loop planning (`tofg-model simulate`)\n\nNot in this folder: the stages that write " \
+        "`simulate_planning/seed-*` have not run." in text
+    assert "### The same drives, planned by the Table III checkpoints\n\nNot in this folder: the stages that " \
+        "write `simulate/seed-*`" in text
     assert "Samples: train 6, val 3, test 3." in text and "Wall time of the whole reproduction" in text
     assert "### Table III: trajectory prediction" in text and ("### Table I:" in text) == (shards[0] == "lane-change")
     assert "### Margin over the best reference predictor" in text and "![validation ADE per epoch](curves.png)" in text
