@@ -472,7 +472,7 @@ def breakdown(
     per group (tofg_model/experiments/breakdown.py defines the groups)."""
     from tofg_data.atomic_files import write_text_atomic
     from tofg_model.experiments.breakdown import breakdown as run_breakdown, markdown
-    from tofg_model.checkpoint import check_shards, model_from_checkpoint, read_checkpoint
+    from tofg_model.checkpoint import check_shards, checkpoint_labels, model_from_checkpoint, read_checkpoint
     from tofg_model.models import REFERENCES, build_model
     from tofg_data.shards.shard_set import ShardSet
 
@@ -482,12 +482,12 @@ def breakdown(
         raise OptionError("--references", f"unknown {', '.join(unknown)}; choose from {', '.join(REFERENCES)}")
     if not (names or checkpoints):
         raise OptionError("--checkpoint, --references", "nothing to break down: give a checkpoint or a reference")
-    models = {}
     with ShardSet.open(shards) as shard_set:
-        for path in checkpoints:
-            saved = read_checkpoint(path)
-            check_shards(saved, shard_set.location, shard_set.manifest)
-            models[f"{saved.model_name} ({path.parent.name})"] = model_from_checkpoint(saved)
+        saved = [read_checkpoint(path) for path in checkpoints]
+        for checkpoint in saved:
+            check_shards(checkpoint, shard_set.location, shard_set.manifest)
+        labels = checkpoint_labels([(str(path), c.model_name) for path, c in zip(checkpoints, saved)])
+        models = {label: model_from_checkpoint(c) for label, c in zip(labels, saved)}
         models.update({name: build_model(name) for name in names})
         lines = markdown(run_breakdown(models, shard_set, split), list(models))
     console.print("\n".join(lines), markup=False)

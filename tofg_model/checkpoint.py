@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import warnings
 import zipfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -98,6 +99,13 @@ class Checkpoint:
         """The model config the weights were trained with: the saved one over the defaults of when it
         was saved (``_saved_config``)."""
         return _saved_config(self.model_name, self.model_config)
+
+
+def checkpoint_labels(runs: Sequence[tuple[str, str]]) -> list[str]:
+    """How tables name checkpoints, given (path, model name) pairs: ``<model> (<run folder>)``, or
+    ``<model> (<path>)`` where two would read the same (a table must never merge two runs)."""
+    short = [f"{model} ({Path(path).parent.name})" for path, model in runs]
+    return [f"{model} ({path})" if short.count(label) > 1 else label for label, (path, model) in zip(short, runs)]
 
 
 def save_checkpoint(path: Path, checkpoint: dict[str, Any]) -> None:

@@ -22,7 +22,7 @@ from tofg_data.executors.progress import progress_queue
 from tofg_data.scenes.scene_log import SceneLog
 from tofg_data.tofg.config import TofgConfig
 from tofg_data.tofg.errors import SampleError
-from tofg_model.checkpoint import Checkpoint, read_checkpoint
+from tofg_model.checkpoint import Checkpoint, checkpoint_labels, read_checkpoint
 from tofg_model.simulation.config import SimulationConfig
 from tofg_model.simulation.maps import MapStore
 from tofg_model.simulation.nuplan_metrics import nuplan_metrics
@@ -59,12 +59,10 @@ def make_planner(spec: str, maps: MapStore) -> Planner | ExpertPlanner:
 
 
 def planner_labels(checkpoints: dict[str, Checkpoint], specs: tuple[str, ...]) -> dict[str, str]:
-    """How tables name each planner: its name, or a checkpoint's model and run folder (its whole
-    path where two would read the same)."""
-    labels = {spec: f"{checkpoints[spec].model_name} ({Path(spec).parent.name})" if spec in checkpoints
-              else spec for spec in specs}
-    repeated = {label for label in labels.values() if list(labels.values()).count(label) > 1}
-    return {spec: f"{label.split(' (')[0]} ({spec})" if label in repeated else label for spec, label in labels.items()}
+    """How tables name each planner: its name, or ``checkpoint_labels``' for a checkpoint."""
+    runs = [spec for spec in specs if spec in checkpoints]
+    labels = dict(zip(runs, checkpoint_labels([(spec, checkpoints[spec].model_name) for spec in runs])))
+    return {spec: labels.get(spec, spec) for spec in specs}
 
 
 def run_scenario(job: ScenarioJob) -> dict:
