@@ -3,7 +3,7 @@ one command: synth -> ingest -> mine lane changes -> split 70/15/15 by log -> bu
 compare every model and the reference predictors over several seeds -> closed loop (Table IV):
 random 20 s drives of the test logs (``mine`` random anchors 20 s apart, ``split`` keeping each
 log's split), every seed's checkpoints and the reference planners -> the planners trained for the
-closed loop (lane changes, random anchors every 2 s and a perturbed copy of every training row:
+closed loop (lane changes, random anchors 6 s apart and a perturbed copy of every training row:
 ``tofg-data perturb``; the same logs in the same splits), compared and driven on the same drives ->
 ``RESULTS.md``, whose Table IV is theirs, beside the Table III checkpoints on the same drives.
 
