@@ -19,11 +19,11 @@ import numpy as np
 import polars as pl
 
 from tofg_data.atomic_files import atomic_output
+from tofg_data.split import SPLITS, check_split_columns, read_table
 
 PERTURBATION_COLUMN = "perturb_lateral_m"  # the column build reads (tofg_data/tofg/scenario_samples.py)
 MAX_LATERAL_M = 5.0  # more than a lane width is not a perturbation of the same drive
 KEY_COLUMNS = ("log", "location", "anchor_token", "anchor_timestamp_us", "kind", "split")
-SPLITS = ("train", "val", "test")
 
 
 @dataclass(frozen=True)
@@ -77,10 +77,7 @@ def with_perturbed_copies(tables: list[tuple[str, pl.DataFrame]], config: Pertur
     earlier table does (that would leak a log across splits)."""
     parts, seen_split = [], {}
     for name, df in tables:
-        missing = [c for c in KEY_COLUMNS if c not in df.columns]
-        if missing:
-            hint = " (run tofg-data split on it first)" if missing == ["split"] else ""
-            raise ValueError(f"{name}: scenario table lacks column(s) {', '.join(missing)}{hint}")
+        check_split_columns(df, KEY_COLUMNS, name)
         if PERTURBATION_COLUMN in df.columns:
             raise ValueError(f"{name}: has a {PERTURBATION_COLUMN} column already (tofg-data perturb wrote it); "
                              f"give the tables it was made from")
@@ -113,15 +110,7 @@ def perturb_tables(inputs: list[Path], out: Path, config: PerturbConfig) -> Pert
     """Read the split scenario tables ``inputs``, write the joined table with perturbed copies to
     ``out`` atomically as zstd Parquet; bad input raises ValueError naming the file (nothing is
     written then)."""
-    tables = []
-    for path in inputs:
-        try:
-            tables.append((str(path), pl.read_parquet(path)))
-        except FileNotFoundError:
-            raise
-        except (OSError, pl.exceptions.PolarsError) as exc:
-            raise ValueError(f"{path}: not a readable Parquet file: {exc}") from None
-    table, report = with_perturbed_copies(tables, config)
+    table, report = with_perturbed_copies([(str(path), read_table(path)) for path in inputs], config)
     with atomic_output(Path(out)) as tmp:
         table.write_parquet(tmp, compression="zstd", statistics=True)
     return report

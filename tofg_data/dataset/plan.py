@@ -12,6 +12,7 @@ import polars as pl
 
 from tofg_data.atomic_files import json_text
 from tofg_data.augment.perturbed_copies import PERTURBATION_COLUMN
+from tofg_data.split import check_split_columns
 
 REQUIRED_COLUMNS = ("log", "location", "anchor_token", "anchor_timestamp_us", "kind", "split")
 OPTIONAL_COLUMNS = (PERTURBATION_COLUMN,)  # kept when the table has them (tofg-data perturb)
@@ -38,10 +39,7 @@ def read_scenarios(path: Path, splits: tuple[str, ...]) -> pl.DataFrame:
         df = pl.read_parquet(path)
     except (OSError, pl.exceptions.PolarsError) as exc:
         raise ValueError(f"{path}: cannot read the scenario table: {exc}") from None
-    missing = [c for c in REQUIRED_COLUMNS if c not in df.columns]
-    if missing:
-        hint = " (run tofg-data split on it first)" if missing == ["split"] else ""
-        raise ValueError(f"{path}: scenario table lacks column(s) {', '.join(missing)}{hint}")
+    check_split_columns(df, REQUIRED_COLUMNS, str(path))
     unknown = sorted(set(splits) - set(df["split"].unique().to_list()))
     if len(unknown) == len(splits):
         raise ValueError(f"{path}: no scenarios in split(s) {', '.join(splits)}; "
