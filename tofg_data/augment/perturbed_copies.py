@@ -19,11 +19,10 @@ import numpy as np
 import polars as pl
 
 from tofg_data.atomic_files import atomic_output
-from tofg_data.split import SPLITS, check_split_columns, read_table
+from tofg_data.split import SPLIT_TABLE_COLUMNS, SPLITS, check_split_columns, read_table
 
 PERTURBATION_COLUMN = "perturb_lateral_m"  # the column build reads (tofg_data/tofg/scenario_samples.py)
 MAX_LATERAL_M = 5.0  # more than a lane width is not a perturbation of the same drive
-KEY_COLUMNS = ("log", "location", "anchor_token", "anchor_timestamp_us", "kind", "split")
 
 
 @dataclass(frozen=True)
@@ -77,7 +76,7 @@ def with_perturbed_copies(tables: list[tuple[str, pl.DataFrame]], config: Pertur
     earlier table does (that would leak a log across splits)."""
     parts, seen_split = [], {}
     for name, df in tables:
-        check_split_columns(df, KEY_COLUMNS, name)
+        check_split_columns(df, SPLIT_TABLE_COLUMNS, name)
         if PERTURBATION_COLUMN in df.columns:
             raise ValueError(f"{name}: has a {PERTURBATION_COLUMN} column already (tofg-data perturb wrote it); "
                              f"give the tables it was made from")

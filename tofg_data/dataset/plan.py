@@ -12,9 +12,8 @@ import polars as pl
 
 from tofg_data.atomic_files import json_text
 from tofg_data.augment.perturbed_copies import PERTURBATION_COLUMN
-from tofg_data.split import check_split_columns
+from tofg_data.split import SPLIT_TABLE_COLUMNS, check_split_columns
 
-REQUIRED_COLUMNS = ("log", "location", "anchor_token", "anchor_timestamp_us", "kind", "split")
 OPTIONAL_COLUMNS = (PERTURBATION_COLUMN,)  # kept when the table has them (tofg-data perturb)
 SHARD_SUFFIX = ".tofg"
 
@@ -39,7 +38,7 @@ def read_scenarios(path: Path, splits: tuple[str, ...]) -> pl.DataFrame:
         df = pl.read_parquet(path)
     except (OSError, pl.exceptions.PolarsError) as exc:
         raise ValueError(f"{path}: cannot read the scenario table: {exc}") from None
-    check_split_columns(df, REQUIRED_COLUMNS, str(path))
+    check_split_columns(df, SPLIT_TABLE_COLUMNS, str(path))
     unknown = sorted(set(splits) - set(df["split"].unique().to_list()))
     if len(unknown) == len(splits):
         raise ValueError(f"{path}: no scenarios in split(s) {', '.join(splits)}; "
@@ -47,7 +46,7 @@ def read_scenarios(path: Path, splits: tuple[str, ...]) -> pl.DataFrame:
     order = {s: i for i, s in enumerate(splits)}
     # a table without the optional columns plans exactly as before they existed (same shard keys)
     optional = [c for c in OPTIONAL_COLUMNS if c in df.columns]
-    return (df.select(*REQUIRED_COLUMNS, *optional).filter(pl.col("split").is_in(list(splits)))
+    return (df.select(*SPLIT_TABLE_COLUMNS, *optional).filter(pl.col("split").is_in(list(splits)))
             .with_columns(pl.col("split").replace_strict(order, return_dtype=pl.Int64).alias("_order"))
             .sort(["_order", "log", "anchor_timestamp_us", "anchor_token", "kind", *optional], nulls_last=False)
             .drop("_order"))

@@ -13,8 +13,11 @@ from tofg_data.atomic_files import atomic_output
 from tofg_data.split.assign import SPLITS, SplitConfig, assign_splits
 from tofg_data.split.report import SplitReport, SplitShare, StratumShare, split_report
 
-__all__ = ["SPLITS", "SplitConfig", "SplitReport", "SplitShare", "StratumShare", "assign_splits",
+__all__ = ["SPLITS", "SPLIT_TABLE_COLUMNS", "SplitConfig", "SplitReport", "SplitShare", "StratumShare", "assign_splits",
            "check_split_columns", "read_table", "split_file", "split_report"]
+
+# what a split scenario table holds for every row, and what the stages after split read of it
+SPLIT_TABLE_COLUMNS = ("log", "location", "anchor_token", "anchor_timestamp_us", "kind", "split")
 
 
 def read_table(path: Path) -> pl.DataFrame:
