@@ -38,6 +38,7 @@ NUPLAN = (
     ("comfort", ("ego_is_comfortable", "score")),
 )
 PICTURE_TRAVEL_M = 20.0
+SLOW_MPS = 0.5  # an ego slower than this at an at-fault collision was creeping, not driving into it
 ROUTE = (("M_prog2exp (higher)", "total, m", ("ego_progress_along_expert_route", "ego_progress_m")),
          ("", "ratio", ("ego_progress_along_expert_route", "score")))
 
@@ -185,6 +186,13 @@ def markdown(record: dict) -> str:
     for label, path in NUPLAN:
         lines.append(f"| {label} | " + " | ".join(_cell([_leaf(run["nuplan"], path) for run in runs_of(p["spec"])])
                                                   for p in planners) + " |")
+    losses = {p["label"]: score_losses(runs_of(p["spec"])) for p in planners}
+    lines += ["", "## Where the score is lost", "",
+              "Drives in which a multiplier is below 1 (the whole score or, for the direction, half of it); a drive "
+              "may count under several.", "",
+              "| drives | " + " | ".join(losses) + " |", "|---|" + "---:|" * len(planners)]
+    for key in next(iter(losses.values()), {}):
+        lines.append(f"| {key} | " + " | ".join(str(counts[key]) for counts in losses.values()) + " |")
     lines += ["", "## Speed", "", "| planner | TOFG / inputs rebuild, s (p50) | inference, s (p50) | "
               "replan, s (mean / p95) | simulated s per wall s |", "|---|---:|---:|---:|---:|"]
     for label, s in summary(record).items():
@@ -194,6 +202,29 @@ def markdown(record: dict) -> str:
                      f"{_num(s['simulated_s_per_wall_s'], 1)} |")
     lines += ["", f"Each scenario ran with {c['threads']} torch thread(s), whatever the number of workers.", ""]
     return "\n".join(lines)
+
+
+def score_losses(runs: list[dict]) -> dict[str, int]:
+    """How many of a planner's ``runs`` lost their score to each multiplier, and to what behind it:
+    an at-fault collision (and of those, how many with the ego below ``SLOW_MPS`` at the first
+    one), the drivable area, the driving direction (a half or the whole score), no progress; and
+    how many drives the auto-correction stopped at least once."""
+    def below(run: dict, metric: str) -> bool:
+        score = _leaf(run["nuplan"], (metric, "score"))
+        return score is not None and score < 1.0
+
+    def slow_collision(run: dict) -> bool:
+        at_fault = [c for c in run["nuplan"].get("no_ego_at_fault_collisions", {}).get("collisions", [])
+                    if c["at_fault"]]
+        return bool(at_fault) and run["ego"]["speed_mps"][at_fault[0]["step"]] < SLOW_MPS
+
+    return {"drives run": len(runs), "score below 1 (any metric)": sum(run["nuplan"]["score"] < 1.0 for run in runs),
+            "at-fault collision": sum(below(run, "no_ego_at_fault_collisions") for run in runs),
+            f"of which the ego below {SLOW_MPS:g} m/s": sum(slow_collision(run) for run in runs),
+            "off the drivable area": sum(below(run, "drivable_area_compliance") for run in runs),
+            "against the driving direction": sum(below(run, "driving_direction_compliance") for run in runs),
+            "not making progress": sum(below(run, "ego_is_making_progress") for run in runs),
+            "stopped by the auto-correction": sum(run["stops"] > 0 for run in runs)}
 
 
 def _travel_m(expert: dict) -> float:

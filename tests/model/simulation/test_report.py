@@ -1,9 +1,10 @@
 """The Table IV writers on hand-made records of known numbers: simulate.md's spread over the drives,
-and reproduce's table over seeds with the seed spread and the drives' spread beside it."""
+the drives that lost their score and why, and reproduce's table over seeds with the seed spread and the drives' spread beside it."""
 
 from __future__ import annotations
 
-from tofg_model.simulation.report import TABLE_IV, across_seeds, correction_mode, markdown, time_row_label
+from tofg_model.simulation.report import (SLOW_MPS, TABLE_IV, across_seeds, correction_mode, markdown, score_losses,
+                                         time_row_label)
 
 HARDWARE = "CPU Test 9000, 2 logical cores, 1 torch thread(s) per scenario"
 
@@ -50,3 +51,37 @@ def test_simulate_md_says_which_correction_and_goal_and_what_the_time_row_measur
     # a record from before the modes: its correction was the oracle
     assert correction_mode({"correction": {"enabled": True}}) == "oracle"
     assert correction_mode({"correction": {"enabled": False}}) == "off"
+
+
+def _scored_run(score: float, collision_step: int | None = None, direction: float = 1.0, progress: float = 1.0,
+                stops: int = 0) -> dict:
+    collisions = [] if collision_step is None else [
+        {"step": 0, "at_fault": False}, {"step": collision_step, "at_fault": True}]
+    return {"nuplan": {"score": score, "no_ego_at_fault_collisions": {"score": 0.0 if collisions else 1.0,
+                                                                       "collisions": collisions},
+                       "drivable_area_compliance": {"score": 1.0},
+                       "driving_direction_compliance": {"score": direction},
+                       "ego_is_making_progress": {"score": progress}},
+            "stops": stops, "ego": {"speed_mps": [3.0, 0.2, 5.0]}}
+
+
+def test_score_losses_counts_each_multiplier_and_the_collisions_of_a_slow_ego():
+    runs = [_scored_run(1.0), _scored_run(0.9),  # a perfect drive; one that loses only in the weighted part
+            _scored_run(0.0, collision_step=1, stops=2),  # the first at-fault collision at 0.2 m/s: creeping
+            _scored_run(0.0, collision_step=2),  # at 5 m/s
+            _scored_run(0.4, direction=0.5), _scored_run(0.0, progress=0.0, stops=1)]
+    assert SLOW_MPS == 0.5
+    assert score_losses(runs) == {
+        "drives run": 6, "score below 1 (any metric)": 5, "at-fault collision": 2, "of which the ego below 0.5 m/s": 1,
+        "off the drivable area": 0, "against the driving direction": 1, "not making progress": 1,
+        "stopped by the auto-correction": 2}
+    # a record without the metric (a hand-made or older one) loses nothing to it
+    assert score_losses([{"nuplan": {"score": 1.0}, "stops": 0, "ego": {"speed_mps": []}}])["at-fault collision"] == 0
+
+
+def test_simulate_md_has_the_table_of_where_the_score_is_lost():
+    text = markdown(_record((2.0, 4.0)))
+    lines = text[text.index("## Where the score is lost"):].splitlines()
+    assert "| drives | idm | tofg-gat (run) |" in lines and "| drives run | 2 | 2 |" in lines
+    # the hand-made scores are M_L2 / 10: idm's 0.1 and 0.3, the model's 0.2 and 0.4, all below 1
+    assert "| score below 1 (any metric) | 2 | 2 |" in lines
