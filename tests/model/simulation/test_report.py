@@ -1,5 +1,6 @@
 """The Table IV writers on hand-made records of known numbers: simulate.md's spread over the drives,
-the drives that lost their score and why, and reproduce's table over seeds with the seed spread and the drives' spread beside it."""
+the drives that lost their score and why, and reproduce's table over seeds with the seed spread
+and the drives' spread beside it."""
 
 from __future__ import annotations
 
