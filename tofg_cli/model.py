@@ -415,6 +415,66 @@ def simulate(
 
 
 @app.command()
+def dagger(
+    checkpoint: Path = typer.Option(..., "--checkpoint", exists=True, dir_okay=False,
+                                    help="The planner to drive (a trained checkpoint)."),
+    scenes: Path = typer.Option(..., "--scenes", exists=True, file_okay=False, help="Scenes folder (tofg-data ingest)."),
+    scenarios: Path = typer.Option(..., "--scenarios", exists=True, dir_okay=False,
+                                   help="Split scenario table the drives are drawn from (tofg-data mine, split)."),
+    shards: Path = typer.Option(..., "--shards", exists=True, file_okay=False,
+                                help="The base shard set (a local folder): its shards go into --out unchanged."),
+    out: Path = typer.Option(..., "--out", help="The new shard set: the base's shards and the relabelled drives."),
+    split: str = typer.Option("train", "--split", help="Split the drives are drawn from (and the new samples join)."),
+    num: int = typer.Option(100, "--num", min=1, max=100_000, help="Drives, drawn with --seed as simulate draws."),
+    duration_s: float = typer.Option(20.0, "--duration-s", min=6.5, max=MAX_DURATION_S,
+                                     help="Seconds per drive; states are sampled while the expert's 6 s future "
+                                          "is inside it."),
+    every_s: float = typer.Option(1.0, "--every-s", min=0.5, max=MAX_DURATION_S,
+                                  help="A sample every this many seconds of a drive (a multiple of 0.5 s, the "
+                                       "replan interval)."),
+    max_offset_m: float = typer.Option(3.0, "--max-offset-m", min=0.1, max=20.0,
+                                       help="A state farther than this from the expert's path is not relabelled."),
+    seed: int = typer.Option(0, "--seed", **SEED_RANGE, help="Seed of the drives' draw."),
+    workers: int = typer.Option(1, "--workers", min=1, max=WORKERS_MAX, help="Drives run in parallel."),
+    executor: str = typer.Option("local", "--executor", help="local (process pool) or ray."),
+    address: str | None = typer.Option(None, "--address", help="Ray cluster address (default: a local instance)."),
+) -> None:
+    """Drive a planner on training scenarios and label the states it reaches with the expert's way
+    on (DAgger's data aggregation).
+
+    Each of --num drives is the closed loop of `simulate` (causal auto-correction); every --every-s
+    the sample the planner had is built from its simulated past, and its target is the expert's
+    path and schedule from where the ego is, the lateral offset recovering over the distance
+    driven (tofg_model/simulation/relabel.py). Writes a new shard set to --out: the base set's shards
+    (each checked against its sha256) and one more train shard per drive. Train the next planner on
+    it with tofg-model train --shards OUT. Rerun to resume: finished drives are reused."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from tofg_model.simulation.config import SimulationConfig
+    from tofg_model.simulation.dagger import DaggerConfig, dagger as run_dagger
+    from tofg_model.simulation.relabel import RelabelConfig
+
+    try:
+        config = DaggerConfig(simulation=SimulationConfig(num=num, duration_s=duration_s, seed=seed),
+                              relabel=RelabelConfig(max_offset_m=max_offset_m), every_s=every_s)
+    except ValueError as exc:
+        raise OptionError("--every-s", str(exc)) from None
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  console=console) as bars:
+        task = bars.add_task("drives", total=None)
+        summary = run_dagger(checkpoint, scenes, scenarios, shards, out, split=split, config=config, workers=workers,
+                             executor=executor, address=address,
+                             on_scenario=lambda done, total: bars.update(task, completed=done, total=total))
+    console.print(f"{summary.scenarios} drives ({summary.reused} reused, {summary.failed} could not run): "
+                  f"{summary.samples:,} relabelled samples, {summary.skipped:,} states too far from the expert's path; "
+                  f"the planner was corrected {summary.corrections:,} times ({summary.stops:,} stops)")
+    console.print(f"written: {summary.manifest}")
+    if summary.failed == summary.scenarios:
+        print_error(f"{scenarios}: none of the {summary.scenarios} drives could run (the manifest lists why)")
+        raise typer.Exit(1)
+
+
+@app.command()
 def diagnose(
     shards: str = typer.Option(..., "--shards", help="Shard set: a folder or a URL."),
     checkpoint: Path | None = typer.Option(None, "--checkpoint", help="A trained checkpoint, e.g. runs/NAME/best.pt."),

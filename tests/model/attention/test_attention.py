@@ -17,6 +17,7 @@ from typer.testing import CliRunner
 from tofg_cli.model import app
 from tests.model.conftest import TINY_CONFIGS
 from tests.model.data.test_dataset import FAST, write_shard_set
+from tofg_data.tofg.config import TofgConfig
 from tofg_data.tofg.sample import FEATURE, decode_provenance
 from tofg_model.attention.weights import NoAttention, ego_attention, lanegcn_attention, tofg_gat_attention, top_nodes
 from tofg_model.checkpoint import save_checkpoint
@@ -104,9 +105,9 @@ def test_top_nodes_are_the_k_heaviest_most_first_and_describe_the_node(samples):
         ego_attention("hivt", tiny("hivt"), collate(samples[:1]))
 
 
-def save_run(path: Path, name: str) -> Path:
+def save_run(path: Path, name: str, tofg: TofgConfig = FAST) -> Path:
     """A checkpoint as training writes it, of a tiny ``name`` after one optimizer step, trained on
-    fast-preset shards."""
+    shards of ``tofg`` (the fast preset)."""
     model = tiny(name)
     optimizer = torch.optim.Adam(model.parameters())
     sum(p.sum() for p in model.parameters()).backward()
@@ -114,7 +115,7 @@ def save_run(path: Path, name: str) -> Path:
     save_checkpoint(path, {
         "model": {"name": name, "config": model.config.to_dict(), "state": model.state_dict()},
         "optimizer": optimizer.state_dict(), "train_config": {"batch_size": 3, "heading_weight": 1.0},
-        "data": {"location": "shards", "config_hash": "0" * 64, "tofg": FAST.to_dict()},
+        "data": {"location": "shards", "config_hash": "0" * 64, "tofg": tofg.to_dict()},
         "progress": {"epoch": 1, "batches_done": 0, "world_size": 1, "train_loss_sum": 0.0, "train_samples": 0,
                      "seconds": 0.0},
         "best": {"val_loss": float("inf"), "epoch": 0}})

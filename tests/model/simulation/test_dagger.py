@@ -1,0 +1,118 @@
+"""``tofg-model dagger`` on the four cities: the new shard set holds the base set's shards unchanged
+and one more train shard per drive, verifies and reads back; the relabelled samples are the states
+the planner reached (their ego is the simulated one, the target the expert's way on); a rerun
+reuses every drive; bad inputs are refused naming what is wrong, before anything is written."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import pytest
+from typer.testing import CliRunner
+
+from tofg_cli.data import app as data_app
+from tofg_cli.model import app
+from tests.model.attention.test_attention import save_run
+from tests.model.data.test_dataset import FAST
+from tofg_data.dataset.run import BuildConfig, build_shards
+from tofg_data.mining.mine import write_scenarios
+from tofg_data.shards.manifest import read_manifest
+from tofg_data.shards.shard_set import ShardSet, sha256_file
+from tofg_data.tofg.factorised import materialiser
+from tofg_data.tofg.sample import decode_provenance
+from tofg_model.simulation.config import SimulationConfig
+from tofg_model.simulation.dagger import DAGGER_FOLDER, DaggerConfig, dagger, dagger_states
+
+DRIVES = DaggerConfig(simulation=SimulationConfig(num=2, duration_s=8.0, seed=1))  # states at 1 s and 2 s
+
+
+@pytest.fixture(scope="module")
+def base(city_scenes, city_scenarios, tmp_path_factory) -> Path:
+    """Fast-preset shards of six anchors, splits dealt in turn."""
+    root = tmp_path_factory.mktemp("dagger_base")
+    rows = pl.read_parquet(city_scenarios).sort("anchor_timestamp_us").head(6)
+    write_scenarios(rows.with_columns(pl.Series("split", ["train", "val", "test"] * 2)), root / "dealt.parquet")
+    build_shards(city_scenes, root / "dealt.parquet", root / "shards", BuildConfig(tofg=FAST))
+    return root / "shards"
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory) -> Path:
+    return save_run(tmp_path_factory.mktemp("dagger_run") / "best.pt", "tofg-gat")
+
+
+@pytest.fixture(scope="module")
+def aggregated(city_scenes, city_scenarios, base, checkpoint, tmp_path_factory):
+    out = tmp_path_factory.mktemp("dagger_out") / "shards"
+    return out, dagger(checkpoint, city_scenes, city_scenarios, base, out, split="test", config=DRIVES)
+
+
+def test_the_states_are_sampled_while_the_experts_future_is_in_the_drive():
+    assert dagger_states(DRIVES, 12, 0.5) == [10, 20]  # 80 steps, the 6 s future is 60 of them
+    assert dagger_states(DaggerConfig(), 12, 0.5) == [10, 20, 30, 40, 50, 60, 70, 80, 90, 100, 110, 120, 130, 140]
+    with pytest.raises(ValueError, match="multiple of the replan interval"):
+        DaggerConfig(every_s=0.75)
+
+
+def test_the_new_set_is_the_base_and_one_train_shard_per_drive(aggregated, base):
+    out, summary = aggregated
+    old, new = read_manifest(base), read_manifest(out)
+    assert new.shards[:len(old.shards)] == old.shards and new.config == old.config
+    added = new.shards[len(old.shards):]
+    assert [s.file for s in added] == [f"{DAGGER_FOLDER}/00000.tofg", f"{DAGGER_FOLDER}/00001.tofg"]
+    assert {s.split for s in added} == {"train"} and summary.scenarios == 2 and summary.failed == 0
+    assert sum(s.samples for s in added) == summary.samples == 2 * 2 - summary.skipped
+    for entry in new.shards:
+        assert sha256_file(out / entry.file) == entry.sha256
+    result = CliRunner().invoke(data_app, ["verify", str(out)])
+    assert result.exit_code == 0, result.output
+
+
+def test_the_relabelled_samples_are_the_states_the_planner_reached(aggregated, base):
+    out, summary = aggregated
+    with ShardSet.open(out) as shards:
+        samples = [s for s in shards.samples("train", transform=materialiser(shards.manifest.config))
+                   if decode_provenance(s["provenance"])["kind"] == "dagger"]
+    assert len(samples) == summary.samples > 0
+    for sample in samples:
+        provenance = decode_provenance(sample["provenance"])
+        assert provenance["dagger_step"] in (10, 20) and provenance["planner"] == "tofg-gat"
+        assert np.isfinite(sample["target"]).all() and sample["target"].shape == (12, 3)
+        assert len(sample["ego_nodes"]) > 0  # the TOFG was built, with the ego in it
+
+
+def test_a_rerun_reuses_every_drive(aggregated, city_scenes, city_scenarios, base, checkpoint):
+    out, first = aggregated
+    before = (out / "manifest.json").read_bytes()
+    again = dagger(checkpoint, city_scenes, city_scenarios, base, out, split="test", config=DRIVES)
+    assert again.reused == 2 and again.samples == first.samples
+    assert json.loads((out / "manifest.json").read_bytes())["shards"] == json.loads(before)["shards"]
+
+
+def test_bad_inputs_are_refused_before_anything_is_written(city_scenes, city_scenarios, base, checkpoint, tmp_path):
+    with pytest.raises(ValueError, match="a folder of its own"):
+        dagger(checkpoint, city_scenes, city_scenarios, base, base / "inside", split="test", config=DRIVES)
+    other = save_run(tmp_path / "other.pt", "tofg-gat", replace(FAST, segment_length_m=2.0))
+    with pytest.raises(ValueError, match="another TOFG configuration"):
+        dagger(other, city_scenes, city_scenarios, base, tmp_path / "x", split="test", config=DRIVES)
+    with pytest.raises(ValueError, match="no scenarios in split 'train'"):
+        dagger(checkpoint, city_scenes, city_scenarios, base, tmp_path / "y", split="train", config=DRIVES)
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
+
+
+def test_the_command_summarises_and_refuses_bad_flags(city_scenes, city_scenarios, base, checkpoint, tmp_path):
+    args = ["dagger", "--checkpoint", str(checkpoint), "--scenes", str(city_scenes), "--scenarios",
+            str(city_scenarios), "--shards", str(base), "--split", "test", "--num", "1", "--duration-s", "7"]
+    result = CliRunner().invoke(app, [*args, "--out", str(tmp_path / "out")])
+    assert result.exit_code == 0, result.output
+    assert "1 drives (0 reused, 0 could not run): 1 relabelled samples" in result.output
+    bad = CliRunner().invoke(app, [*args, "--every-s", "0.7", "--out", str(tmp_path / "bad")])
+    assert bad.exit_code == 2 and "--every-s" in bad.output and "multiple of the replan interval" in bad.output
+    for flag, value in (("--num", "0"), ("--duration-s", "6"), ("--max-offset-m", "0"), ("--workers", "0")):
+        bad = CliRunner().invoke(app, [*args, flag, value, "--out", str(tmp_path / "bad")])
+        assert bad.exit_code == 2 and flag in bad.output
+    assert not (tmp_path / "bad").exists()
