@@ -5,7 +5,10 @@ random 20 s drives of the test logs (``mine`` random anchors 20 s apart, ``split
 log's split), every seed's checkpoints and the reference planners -> the planners trained for the
 closed loop (lane changes, random anchors 6 s apart and a perturbed copy of every training row:
 ``tofg-data perturb``; the same logs in the same splits), compared and driven on the same drives ->
-``RESULTS.md``, whose Table IV is theirs, beside the Table III checkpoints on the same drives.
+one DAgger iteration of each planner (``tofg-model dagger``: its own drives of the training logs,
+relabelled by the expert, beside the planning shards; trained again and driven on the same drives)
+-> ``RESULTS.md``, whose Table IV is the planners', beside the DAgger planners and the Table III
+checkpoints on the same drives.
 
 Each stage runs as the command a user would type (they are listed in RESULTS.md exactly as run) and
 leaves ``OUT/_stages/<stage>.json`` when it finishes: a rerun skips finished stages and resumes the
@@ -31,6 +34,7 @@ import shutil
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -70,6 +74,7 @@ class Reproduction:
     planning_models: tuple[str, ...] = SIMULATED_MODELS
     planning_epochs: int | None = None
     planning_spacing_s: float = 6.0  # random anchors of the planning table
+    dagger_drives: int = 150  # training drives of each planner relabelled for its DAgger iteration
 
     @property
     def hours(self) -> float:
@@ -85,7 +90,7 @@ REPRODUCTIONS: dict[str, Reproduction] = {
                         anchor_spacing_s=0.45, planning_models=("tofg-gat", "lanegcn"), planning_epochs=1),
     # six logs: a split by log needs a few per split, and a few minutes of driving hold few lane changes
     "smoke": Reproduction(logs=6, duration_s=120, preset="fast", seeds=(0,), anchors_per_change=6,
-                          planning_models=("tofg-gat",), planning_spacing_s=30.0),
+                          planning_models=("tofg-gat",), planning_spacing_s=30.0, dagger_drives=2),
 }
 
 
@@ -98,13 +103,34 @@ def commands(out: Path, budget: str, workers: int) -> dict[str, list[str]]:
     seeds = ",".join(map(str, r.seeds))
     w = str(workers)
 
-    def simulate(seed: int, runs: Path, folder: str, models: tuple[str, ...]) -> list[str]:
+    def simulate(seed: int, runs: Callable[[str], Path], folder: str, models: tuple[str, ...]) -> list[str]:
+        """``runs(model)``: the folder of the model's ``seed-<k>`` runs."""
         return ["tofg-model", "simulate", "--scenes", str(scenes), "--scenarios", str(out / "random.parquet"),
                 "--split", "test", "--num", "50", "--workers", w, "--planners", "expert,constant-velocity,idm",
                 "--out", str(out / folder / f"seed-{seed}"), "--cache-dir", str(out / "simulate" / "_static"),
-                *[arg for m in models for arg in ("--checkpoint", str(runs / m / f"seed-{seed}" / "best.pt"))]]
+                *[arg for m in models for arg in ("--checkpoint", str(runs(m) / f"seed-{seed}" / "best.pt"))]]
 
     epochs = [] if r.planning_epochs is None else ["--epochs", str(r.planning_epochs)]
+    planners = out / "planning_report" / "runs"
+
+    def dagger_runs(model: str, seed: int) -> Path:
+        return out / "dagger_report" / model / f"seed-{seed}"
+
+    # one DAgger iteration per planner: its own drives of the training logs, relabelled by the expert,
+    # beside the planning shards (a shard set per model and seed), then the model trained again on them
+    dagger = {
+        **{f"dagger-{m}-{seed}": [
+            "tofg-model", "dagger", "--checkpoint", str(planners / m / f"seed-{seed}" / "best.pt"), "--scenes",
+            str(scenes), "--scenarios", str(planning), "--shards", str(out / "planning_shards"), "--out",
+            str(out / "dagger" / m / f"seed-{seed}"), "--num", str(r.dagger_drives), "--workers", w]
+           for m in r.planning_models for seed in r.seeds},
+        **{f"compare-dagger-{m}-{seed}": [
+            "tofg-model", "compare", "--shards", str(out / "dagger" / m / f"seed-{seed}"), "--out",
+            str(dagger_runs(m, seed)), "--models", m, "--budget", budget, *epochs, "--seeds", str(seed)]
+           for m in r.planning_models for seed in r.seeds},
+        **{f"simulate-dagger-{seed}": simulate(seed, lambda m, k=seed: dagger_runs(m, k) / "runs" / m,
+                                               "simulate_dagger", r.planning_models) for seed in r.seeds},
+    }
 
     return {
         "synth": ["tofg-data", "synth", str(nuplan), "--logs", str(r.logs), "--duration-s", str(r.duration_s),
@@ -122,7 +148,8 @@ def commands(out: Path, budget: str, workers: int) -> dict[str, list[str]]:
         "mine-random": ["tofg-data", "mine", str(scenes), "--kind", "random", "--spacing-s", "20", "--out",
                         str(out / "random.parquet")],
         "split-random": ["tofg-data", "split", str(out / "random.parquet"), "--previous", str(scenarios), "--seed", "0"],
-        **{f"simulate-{seed}": simulate(seed, report / "runs", "simulate", SIMULATED_MODELS) for seed in r.seeds},
+        **{f"simulate-{seed}": simulate(seed, lambda m: report / "runs" / m, "simulate", SIMULATED_MODELS)
+           for seed in r.seeds},
         # the planners of Table IV: lane changes, random anchors (stops, lights, following) and a perturbed
         # copy of each training row (ChauffeurNet), every log in its Table III split
         "mine-planning": ["tofg-data", "mine", str(scenes), "--kind", "random", "--spacing-s",
@@ -134,8 +161,9 @@ def commands(out: Path, budget: str, workers: int) -> dict[str, list[str]]:
         "compare-planning": ["tofg-model", "compare", "--shards", str(out / "planning_shards"), "--out",
                              str(out / "planning_report"), "--models", ",".join(r.planning_models), "--budget", budget,
                              *epochs, "--seeds", seeds],
-        **{f"simulate-planning-{seed}": simulate(seed, out / "planning_report" / "runs", "simulate_planning",
-                                                 r.planning_models) for seed in r.seeds},
+        **{f"simulate-planning-{seed}": simulate(seed, lambda m: planners / m, "simulate_planning", r.planning_models)
+           for seed in r.seeds},
+        **dagger,
     }
 
 
@@ -221,6 +249,9 @@ def write_results(out: Path, budget: str, results: Path) -> Path:
                        f"lane changes, random anchors every {r.planning_spacing_s:g} s and a perturbed copy of every "
                        "training row, `tofg-data perturb`" + (f"; {r.planning_epochs} epoch(s)" if r.planning_epochs
                                                                else "") + ")")
+    lines += _table_iv(out, r, "simulate_dagger", "### The same drives, planned after one DAgger iteration",
+                       f"the planners trained again on their own drives of {r.dagger_drives} training scenarios, "
+                       "relabelled by the expert, beside the planning shards (`tofg-model dagger`; `dagger_report`)")
     lines += _table_iv(out, r, "simulate", "### The same drives, planned by the Table III checkpoints",
                        "the Table III checkpoints, trained on lane changes alone")
     picture = out / "simulate_planning" / f"seed-{r.seeds[0]}" / "simulate.png"

@@ -24,8 +24,12 @@ def test_smoke_reproduction_runs_end_to_end_and_resumes(tmp_path):
     planned = text.split("## Table IV: closed-loop planning")[1]
     assert "Planned by the planners trained for the closed loop" in planned
     assert "### The same drives, planned by the Table III checkpoints" in planned
-    assert planned.count("| M_prog2exp ratio |") == 2  # both tables are there, not a placeholder
+    assert "### The same drives, planned after one DAgger iteration" in planned
+    assert planned.count("| M_prog2exp ratio |") == 3  # all three tables are there, not a placeholder
     assert (out / "planning_report" / "runs" / "tofg-gat" / "seed-0" / "best.pt").exists()
+    relabelled = json.loads((out / "dagger" / "tofg-gat" / "seed-0" / "manifest.json").read_text())["shards"]
+    assert sum(s["samples"] for s in relabelled if s["file"].startswith("dagger/")) > 0
+    assert (out / "dagger_report" / "tofg-gat" / "seed-0" / "runs" / "tofg-gat" / "seed-0" / "best.pt").exists()
     perturbed = pl.read_parquet(out / "planning.parquet")
     assert (perturbed.filter(pl.col("split") == "train")["perturb_lateral_m"] != 0).sum() * 2 == \
         perturbed.filter(pl.col("split") == "train").height
