@@ -117,20 +117,20 @@ def commands(out: Path, budget: str, workers: int) -> dict[str, list[str]]:
         return out / "dagger_report" / model / f"seed-{seed}"
 
     # one DAgger iteration per planner: its own drives of the training logs, relabelled by the expert,
-    # beside the planning shards (a shard set per model and seed), then the model trained again on them
-    dagger = {
-        **{f"dagger-{m}-{seed}": [
-            "tofg-model", "dagger", "--checkpoint", str(planners / m / f"seed-{seed}" / "best.pt"), "--scenes",
-            str(scenes), "--scenarios", str(planning), "--shards", str(out / "planning_shards"), "--out",
-            str(out / "dagger" / m / f"seed-{seed}"), "--num", str(r.dagger_drives), "--workers", w]
-           for m in r.planning_models for seed in r.seeds},
-        **{f"compare-dagger-{m}-{seed}": [
-            "tofg-model", "compare", "--shards", str(out / "dagger" / m / f"seed-{seed}"), "--out",
-            str(dagger_runs(m, seed)), "--models", m, "--budget", budget, *epochs, "--seeds", str(seed)]
-           for m in r.planning_models for seed in r.seeds},
-        **{f"simulate-dagger-{seed}": simulate(seed, lambda m, k=seed: dagger_runs(m, k) / "runs" / m,
-                                               "simulate_dagger", r.planning_models) for seed in r.seeds},
-    }
+    # beside the planning shards (a shard set per model and seed), then the model trained again on them;
+    # seed by seed, so that a run cut short has whole seeds to show
+    dagger: dict[str, list[str]] = {}
+    for seed in r.seeds:
+        for m in r.planning_models:
+            dagger[f"dagger-{m}-{seed}"] = [
+                "tofg-model", "dagger", "--checkpoint", str(planners / m / f"seed-{seed}" / "best.pt"), "--scenes",
+                str(scenes), "--scenarios", str(planning), "--shards", str(out / "planning_shards"), "--out",
+                str(out / "dagger" / m / f"seed-{seed}"), "--num", str(r.dagger_drives), "--workers", w]
+            dagger[f"compare-dagger-{m}-{seed}"] = [
+                "tofg-model", "compare", "--shards", str(out / "dagger" / m / f"seed-{seed}"), "--out",
+                str(dagger_runs(m, seed)), "--models", m, "--budget", budget, *epochs, "--seeds", str(seed)]
+        dagger[f"simulate-dagger-{seed}"] = simulate(seed, lambda m, k=seed: dagger_runs(m, k) / "runs" / m,
+                                                     "simulate_dagger", r.planning_models)
 
     return {
         "synth": ["tofg-data", "synth", str(nuplan), "--logs", str(r.logs), "--duration-s", str(r.duration_s),
