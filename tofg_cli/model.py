@@ -439,8 +439,7 @@ def dagger(
     executor: str = typer.Option("local", "--executor", help="local (process pool) or ray."),
     address: str | None = typer.Option(None, "--address", help="Ray cluster address (default: a local instance)."),
 ) -> None:
-    """Drive a planner on training scenarios and label the states it reaches with the expert's way
-    on (DAgger's data aggregation).
+    """Relabel a planner's own closed-loop drives by the expert, as shards (DAgger).
 
     Each of --num drives is the closed loop of `simulate` (causal auto-correction); every --every-s
     the sample the planner had is built from its simulated past, and its target is the expert's
