@@ -31,6 +31,7 @@ import torch
 
 from tofg_data.atomic_files import atomic_output, json_text, write_text_atomic
 from tofg_data.configs import canonical_json, config_hash
+from tofg_data.dataset.shard_job import SAMPLE_ERRORS
 from tofg_data.output_folders import claim_folder
 from tofg_data.scenes.scene_log import SceneLog
 from tofg_data.shards.manifest import Failure, Manifest, ShardEntry, read_manifest, write_manifest
@@ -94,6 +95,8 @@ class DaggerJob:
 
 @dataclass(frozen=True)
 class DaggerSummary:
+    """What a run made: the new manifest, drives (failed ones, reused ones) and samples."""
+
     manifest: Path
     scenarios: int
     failed: int
@@ -156,17 +159,18 @@ def relabel_drive(job: DaggerJob) -> dict:
                 continue
             try:
                 sample = build_tofg(static, state.log, state.frame, job.tofg, kind=KIND, with_future=False)
-            except SampleError as exc:  # listed in the record, never dropped unsaid
-                unbuilt.append(f"step {k}: {exc}")
+                sample["target"] = target
+                provenance = decode_provenance(sample["provenance"])
+                sample["provenance"] = encode_provenance(**provenance, dagger_step=k, planner=planner.model_name)
+                if job.storage == "factorised":
+                    stored = factorise(sample, limit)  # checks the sample as materialise will read it
+                else:
+                    check_materialised(sample, limit)
+                    stored = sample
+            except SAMPLE_ERRORS as exc:  # as build does: listed (the manifest's failures), never dropped unsaid
+                unbuilt.append(f"step {k}: {type(exc).__name__}: {exc}")
                 continue
-            sample["target"] = target
-            provenance = decode_provenance(sample["provenance"])
-            sample["provenance"] = encode_provenance(**provenance, dagger_step=k, planner=planner.model_name)
-            if job.storage == "factorised":
-                writer.add(factorise(sample, limit))
-            else:
-                check_materialised(sample, limit)
-                writer.add(sample)
+            writer.add(stored)
     info = writer.close()
     record = {**base, "file": shard, "samples": info.samples, "bytes": info.bytes, "sha256": info.sha256,
               "skipped": skipped, "unbuilt": unbuilt, "corrections": rollout.corrections, "stops": rollout.stops}
@@ -213,7 +217,7 @@ def dagger(checkpoint: Path, scenes: Path, scenarios: Path, base_shards: Path, o
                          "its log")
     claim_folder(out, "tofg-model dagger")
     copy_base_shards(base, manifest, out)
-    cache_dir = base / "_build" / "static" if (base / "_build" / "static").is_dir() else out / "_static"
+    cache_dir = out / "_static"  # ours: nothing is written into the base set (its static maps are the same)
     maps = MapStore(scenes, cache_dir)
     for location in sorted({r["location"] for r in rows}):  # built once here, not by racing workers
         maps.lanes(location), maps.drivable(location), maps.static(location, saved.tofg_config)
