@@ -1,7 +1,8 @@
 """``tofg-model dagger`` on the four cities: the new shard set holds the base set's shards unchanged
 and one more train shard per drive, verifies and reads back; the relabelled samples are the states
 the planner reached (their ego is the simulated one, the target the expert's way on); a rerun
-reuses every drive; bad inputs are refused naming what is wrong, before anything is written."""
+reuses every drive; a state that cannot be built is listed in the manifest's failures; bad inputs are
+refused naming what is wrong, before anything is written."""
 
 from __future__ import annotations
 
@@ -116,3 +117,18 @@ def test_the_command_summarises_and_refuses_bad_flags(city_scenes, city_scenario
         bad = CliRunner().invoke(app, [*args, flag, value, "--out", str(tmp_path / "bad")])
         assert bad.exit_code == 2 and flag in bad.output
     assert not (tmp_path / "bad").exists()
+
+
+def test_a_state_that_cannot_be_built_is_listed_not_dropped(city_scenes, city_scenarios, base, checkpoint, tmp_path,
+                                                          monkeypatch):
+    import tofg_model.simulation.dagger as module
+
+    def refuse(*args, **kwargs):
+        raise module.SampleError("made to fail")
+
+    monkeypatch.setattr(module, "build_tofg", refuse)
+    summary = dagger(checkpoint, city_scenes, city_scenarios, base, tmp_path / "out", split="test", config=DRIVES)
+    reasons = sorted(f.reason for f in read_manifest(tmp_path / "out").failures if f.reason.startswith("dagger"))
+    assert summary.samples == 0 and len(reasons) == 2 * 2 - summary.skipped > 0
+    assert set(reasons) <= {f"dagger step {k}: SampleError: made to fail" for k in (10, 20)}
+    assert read_manifest(tmp_path / "out").shards == read_manifest(base).shards  # no empty shard listed
