@@ -444,9 +444,10 @@ def dagger(
     Each of --num drives is the closed loop of `simulate` (causal auto-correction); every --every-s
     the sample the planner had is built from its simulated past, and its target is the expert's
     path and schedule from where the ego is, the lateral offset recovering over the distance
-    driven (tofg_model/simulation/relabel.py). Writes a new shard set to --out: the base set's shards
-    (each checked against its sha256) and one more train shard per drive. Train the next planner on
-    it with tofg-model train --shards OUT. Rerun to resume: finished drives are reused."""
+    driven (tofg_model/simulation/relabel.py). Writes a new shard set to --out: the base set's
+    shards (each checked against its sha256) and one more shard per drive, in --split. Train the
+    next planner on it with tofg-model train --shards OUT. Rerun to resume: finished drives are
+    reused."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     from tofg_model.simulation.config import SimulationConfig

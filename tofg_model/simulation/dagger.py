@@ -10,9 +10,10 @@ the expert's way on from there as the target (``relabel.py``). Training the next
 base samples and these together is one DAgger iteration.
 
 The output is a new shard set: the base shard set's shards (linked or copied, each checked
-against the base manifest's sha256) and, as more ``train`` shards, one shard per driven scenario
-under ``dagger/``. Scenarios are drawn as ``simulate`` draws them (``scenarios.py``), from the
-training split by default. A scenario that cannot run is listed in the manifest's failures; a state
+against the base manifest's sha256) and one more shard per driven scenario under ``dagger/``, in
+the split its scenario was drawn from (``train`` by default: drives of another split stay in it, so
+no validation or test log reaches training). Scenarios are drawn as ``simulate`` draws them
+(``scenarios.py``). A scenario that cannot run is listed in the manifest's failures; a state
 too far from the expert's path to relabel is counted, not built. A run is resumable: a scenario
 whose shard and record are there with the same inputs is not driven again.
 """
@@ -201,7 +202,7 @@ def dagger(checkpoint: Path, scenes: Path, scenarios: Path, base_shards: Path, o
            config: DaggerConfig = DaggerConfig(), workers: int = 1, executor: str = "local",
            address: str | None = None, on_scenario: Callable[[int, int], None] | None = None) -> DaggerSummary:
     """One DAgger iteration's data (module docstring): the shard set ``out`` = ``base_shards`` +
-    ``checkpoint``'s relabelled drives of ``split``; ``on_scenario(done, total)`` as drives finish.
+    ``checkpoint``'s relabelled drives of ``split``, in that split; ``on_scenario(done, total)`` as drives finish.
     ValueError on inputs that do not fit together."""
     checkpoint, scenes, scenarios, base, out = map(Path, (checkpoint, scenes, scenarios, base_shards, out))
     if out.resolve() == base.resolve() or base.resolve() in out.resolve().parents:
@@ -232,10 +233,10 @@ def dagger(checkpoint: Path, scenes: Path, scenarios: Path, base_shards: Path, o
             on_scenario(len(records), len(jobs))
     records.sort(key=lambda r: r["index"])  # the drawn order, whatever the workers' schedule
     ran = [r for r in records if "failed" not in r]
-    entries = [ShardEntry(r["file"], "train", r["samples"], r["bytes"], r["sha256"]) for r in ran if r["samples"]]
-    failures = [Failure(r["log"], r["anchor_token"], "train", f"dagger: {r['failed']}")
+    entries = [ShardEntry(r["file"], split, r["samples"], r["bytes"], r["sha256"]) for r in ran if r["samples"]]
+    failures = [Failure(r["log"], r["anchor_token"], split, f"dagger: {r['failed']}")
                 for r in records if "failed" in r]
-    failures += [Failure(r["log"], r["anchor_token"], "train", f"dagger {reason}")
+    failures += [Failure(r["log"], r["anchor_token"], split, f"dagger {reason}")
                  for r in ran for reason in r["unbuilt"]]
     sources = {"logs": manifest.sources["logs"],
                "scenarios": {**manifest.sources["scenarios"], scenarios.name: sha256_file(scenarios)}}

@@ -1,5 +1,5 @@
 """``tofg-model dagger`` on the four cities: the new shard set holds the base set's shards unchanged
-and one more train shard per drive, verifies and reads back; the relabelled samples are the states
+and one more shard per drive, in the split the drive was drawn from, verifies and reads back; the relabelled samples are the states
 the planner reached (their ego is the simulated one, the target the expert's way on); a rerun
 reuses every drive; a state that cannot be built is listed in the manifest's failures; bad inputs are
 refused naming what is wrong, before anything is written."""
@@ -59,13 +59,14 @@ def test_the_states_are_sampled_while_the_experts_future_is_in_the_drive():
         DaggerConfig(every_s=0.75)
 
 
-def test_the_new_set_is_the_base_and_one_train_shard_per_drive(aggregated, base):
+def test_the_new_set_is_the_base_and_one_shard_per_drive_in_its_split(aggregated, base):
     out, summary = aggregated
     old, new = read_manifest(base), read_manifest(out)
     assert new.shards[:len(old.shards)] == old.shards and new.config == old.config
     added = new.shards[len(old.shards):]
     assert [s.file for s in added] == [f"{DAGGER_FOLDER}/00000.tofg", f"{DAGGER_FOLDER}/00001.tofg"]
-    assert {s.split for s in added} == {"train"} and summary.scenarios == 2 and summary.failed == 0
+    # drawn from the test split, they stay in it: no drive of a held-out log reaches training
+    assert {s.split for s in added} == {"test"} and summary.scenarios == 2 and summary.failed == 0
     assert sum(s.samples for s in added) == summary.samples == 2 * 2 - summary.skipped
     for entry in new.shards:
         assert sha256_file(out / entry.file) == entry.sha256
@@ -76,7 +77,7 @@ def test_the_new_set_is_the_base_and_one_train_shard_per_drive(aggregated, base)
 def test_the_relabelled_samples_are_the_states_the_planner_reached(aggregated, base):
     out, summary = aggregated
     with ShardSet.open(out) as shards:
-        samples = [s for s in shards.samples("train", transform=materialiser(shards.manifest.config))
+        samples = [s for s in shards.samples("test", transform=materialiser(shards.manifest.config))
                    if decode_provenance(s["provenance"])["kind"] == "dagger"]
     assert len(samples) == summary.samples > 0
     for sample in samples:
