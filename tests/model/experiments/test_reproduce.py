@@ -1,4 +1,4 @@
-"""`tofg-model reproduce --budget smoke` end to end (about two minutes): every stage runs as its command,
+"""`tofg-model reproduce --budget smoke` end to end (about five minutes): every stage runs as its command,
 RESULTS.md comes out with Tables I, III and IV and the commands, and a second run skips every stage."""
 
 from __future__ import annotations
