@@ -76,7 +76,12 @@ def stored_sample(sampler: ScenarioSampler, row: dict, storage: str, max_bytes: 
     """The sample of scenario ``row`` in the form ``storage`` stores, checked as training will read
     it (finite values, index ranges, at most ``max_bytes`` materialised), so that a build never
     writes a sample that verify or train would refuse; one of ``SAMPLE_ERRORS`` otherwise."""
-    sample = sampler.build(row)
+    return stored_form(sampler.build(row), storage, max_bytes)
+
+
+def stored_form(sample: dict, storage: str, max_bytes: int) -> dict:
+    """A built sample in the form ``storage`` stores, checked as training will read it (ValueError
+    otherwise)."""
     if storage == "factorised":
         return factorise(sample, max_bytes)
     check_materialised(sample, max_bytes)

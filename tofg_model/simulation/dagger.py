@@ -27,21 +27,18 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-import polars as pl
 import torch
 
 from tofg_data.atomic_files import atomic_output, json_text, write_text_atomic
 from tofg_data.configs import canonical_json, config_hash
-from tofg_data.dataset.shard_job import SAMPLE_ERRORS
+from tofg_data.dataset.shard_job import SAMPLE_ERRORS, stored_form
 from tofg_data.output_folders import claim_folder
-from tofg_data.scenes.scene_log import SceneLog
 from tofg_data.shards.manifest import Failure, Manifest, ShardEntry, read_manifest, write_manifest
 from tofg_data.shards.shard_set import sha256_file
 from tofg_data.shards.writer import ShardWriter
 from tofg_data.tofg.build import build_tofg
 from tofg_data.tofg.config import TofgConfig
-from tofg_data.tofg.errors import SampleError
-from tofg_data.tofg.factorised import check_materialised, factorise, max_sample_bytes
+from tofg_data.tofg.factorised import max_sample_bytes
 from tofg_data.tofg.sample import decode_provenance, encode_provenance
 from tofg_data.version import code_version
 from tofg_data.executors import make_executor
@@ -52,7 +49,7 @@ from tofg_model.simulation.planners.model_planner import ModelPlanner
 from tofg_model.simulation.relabel import ExpertPath, RelabelConfig, relabelled_target
 from tofg_model.simulation.rollout import observe, roll_out
 from tofg_model.simulation.scenarios import draw_scenarios
-from tofg_model.simulation.world import load_world, scenario_name, scene_goals
+from tofg_model.simulation.world import WORLD_ERRORS, read_world, scenario_name
 
 DAGGER_FOLDER = "dagger"  # the relabelled shards, inside the output shard set
 RECORDS = "_dagger"  # one record per driven scenario: what a resumed run reuses
@@ -133,16 +130,15 @@ def relabel_drive(job: DaggerJob) -> dict:
     base = {"key": job.key, "index": job.index, "scenario": name, "log": row["log"],
             "anchor_token": row["anchor_token"]}
     try:
-        log = SceneLog.read(job.scenes, row["location"], row["log"])
-        world = load_world(row, log, maps.lanes(row["location"]), maps.drivable(row["location"]), job.tofg, sim,
-                           scene_goals(job.scenes, row["location"], row["log"]))
-    except (SampleError, KeyError, ValueError, OSError, pl.exceptions.PolarsError) as exc:
+        world = read_world(job.scenes, row, maps, job.tofg, sim)
+    except WORLD_ERRORS as exc:
         record = {**base, "failed": f"{type(exc).__name__}: {exc}"}
         write_text_atomic(record_path, json_text(record, sort_keys=True) + "\n")
         return record
     planner = ModelPlanner(job.checkpoint, maps)
     planner.prepare(row["location"])
     rollout = roll_out(world, planner, sim)
+    log = world.log
     t = log.frame_timestamp_us
     path = ExpertPath.of_log(log, int(t[world.frames[0]]), int(t[world.frames[-1]]))
     static = maps.static(row["location"], job.tofg)
@@ -163,11 +159,7 @@ def relabel_drive(job: DaggerJob) -> dict:
                 sample["target"] = target
                 provenance = decode_provenance(sample["provenance"])
                 sample["provenance"] = encode_provenance(**provenance, dagger_step=k, planner=planner.model_name)
-                if job.storage == "factorised":
-                    stored = factorise(sample, limit)  # checks the sample as materialise will read it
-                else:
-                    check_materialised(sample, limit)
-                    stored = sample
+                stored = stored_form(sample, job.storage, limit)
             except SAMPLE_ERRORS as exc:  # as build does: listed (the manifest's failures), never dropped unsaid
                 unbuilt.append(f"step {k}: {type(exc).__name__}: {exc}")
                 continue
@@ -213,9 +205,6 @@ def dagger(checkpoint: Path, scenes: Path, scenarios: Path, base_shards: Path, o
         raise ValueError(f"{checkpoint} was trained on another TOFG configuration than {base}'s: its relabelled "
                          "samples would not be of the same kind as the base set's")
     rows = draw_scenarios(scenes, scenarios, split, config.simulation, saved.tofg_config)
-    if not rows:
-        raise ValueError(f"{scenarios}: no scenario of split {split!r} fits {config.simulation.duration_s:g} s in "
-                         "its log")
     claim_folder(out, "tofg-model dagger")
     copy_base_shards(base, manifest, out)
     cache_dir = out / "_static"  # ours: nothing is written into the base set (its static maps are the same)

@@ -12,16 +12,13 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-import polars as pl
 import torch
 
 from tofg_data.atomic_files import finite_json
 from tofg_data.executors import make_executor
 from tofg_data.output_folders import claim_folder
 from tofg_data.executors.progress import progress_queue
-from tofg_data.scenes.scene_log import SceneLog
 from tofg_data.tofg.config import TofgConfig
-from tofg_data.tofg.errors import SampleError
 from tofg_model.checkpoint import Checkpoint, checkpoint_labels, read_checkpoint
 from tofg_model.simulation.config import SimulationConfig
 from tofg_model.simulation.maps import MapStore
@@ -34,7 +31,7 @@ from tofg_model.simulation.planners.model_planner import ModelPlanner
 from tofg_model.simulation.planning_metrics import table_iv_metrics
 from tofg_model.simulation.rollout import roll_out
 from tofg_model.simulation.scenarios import draw_scenarios
-from tofg_model.simulation.world import load_world, scenario_name, scene_goals
+from tofg_model.simulation.world import WORLD_ERRORS, read_world, scenario_name
 
 REFERENCE_PLANNERS: dict[str, Callable[[], Planner | ExpertPlanner]] = {
     "expert": ExpertPlanner, "constant-velocity": ConstantVelocityPlanner, "idm": IdmPlanner}
@@ -73,10 +70,8 @@ def run_scenario(job: ScenarioJob) -> dict:
     name = scenario_name(row)
     maps = MapStore(job.scenes, job.cache_dir)
     try:
-        log = SceneLog.read(job.scenes, row["location"], row["log"])
-        world = load_world(row, log, maps.lanes(row["location"]), maps.drivable(row["location"]), job.tofg,
-                           job.config, scene_goals(job.scenes, row["location"], row["log"]))
-    except (SampleError, KeyError, ValueError, OSError, pl.exceptions.PolarsError) as exc:
+        world = read_world(job.scenes, row, maps, job.tofg, job.config)
+    except WORLD_ERRORS as exc:
         return {"scenario": name, "failed": f"{type(exc).__name__}: {exc}"}
     expert, agents = world.expert, world.agents
     goal, goal_kind = world.goal(job.config.goal)
@@ -143,8 +138,6 @@ def simulate(scenes: Path, scenarios: Path, planners: tuple[str, ...], out: Path
     tofgs = [saved.tofg_config for saved in checkpoints.values()]
     history = max(tofgs, key=lambda c: c.history_s, default=TofgConfig())  # the longest any planner reads
     rows = draw_scenarios(scenes, scenarios, split, config, history)
-    if not rows:
-        raise ValueError(f"{scenarios}: no scenario of split {split!r} fits {config.duration_s:g} s in its log")
     maps = MapStore(scenes, cache_dir)
     for location in sorted({r["location"] for r in rows}):  # built once here, not by racing workers
         maps.lanes(location), maps.drivable(location)

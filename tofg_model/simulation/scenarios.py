@@ -21,7 +21,8 @@ def draw_scenarios(scenes: Path, scenarios: Path, split: str, config: Simulation
     """Up to ``config.num`` rows (log, location, anchor_token, ...) of ``split``, in a seeded random
     order. A row is taken if its log holds the history before the anchor and the whole duration
     after it, and its drive does not overlap one already taken on the same log (random anchors
-    seconds apart would otherwise repeat one drive). The same inputs give the same list."""
+    seconds apart would otherwise repeat one drive). The same inputs give the same list;
+    ValueError if no row fits."""
     try:
         table = pl.read_parquet(scenarios)
     except (OSError, pl.exceptions.PolarsError) as exc:
@@ -53,6 +54,8 @@ def draw_scenarios(scenes: Path, scenarios: Path, split: str, config: Simulation
             chosen.append(row)
             if len(chosen) == config.num:
                 break
+    if not chosen:
+        raise ValueError(f"{scenarios}: no scenario of split {split!r} fits {config.duration_s:g} s in its log")
     return chosen
 
 

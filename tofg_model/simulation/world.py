@@ -22,10 +22,13 @@ from tofg_data.tofg.errors import SampleError
 from tofg_data.tofg.geometry import expand_ranges
 from tofg_data.tofg.occupants import history_frames
 from tofg_model.simulation.config import SimulationConfig
+from tofg_model.simulation.maps import MapStore
 from tofg_model.simulation.nuplan_metrics.trace import AgentTrace, EgoTrace
 
 # the most a simulation step's lidar frame may be off its ideal time (nuPlan's lidar runs at 20 Hz)
 FRAME_TOLERANCE_S = 0.05
+# what reading a scenario's world raises when the scenario cannot run (it is reported, never dropped)
+WORLD_ERRORS = (SampleError, KeyError, ValueError, OSError, pl.exceptions.PolarsError)
 
 
 @dataclass(frozen=True, eq=False)
@@ -122,3 +125,11 @@ def load_world(row: dict, log: SceneLog, lanes: SceneMap, drivable: DrivableArea
     goal = goals[scene] if goals is not None and scene >= 0 else np.full(3, np.nan)
     return ScenarioWorld(name=scenario_name(row), log=log, lanes=lanes, drivable=drivable, frames=frames,
                          route=route, mission_goal=goal)
+
+
+def read_world(scenes: Path, row: dict, maps: MapStore, tofg: TofgConfig, config: SimulationConfig) -> ScenarioWorld:
+    """``load_world`` of a scenario row, with its log and goals read from ``scenes`` and its lanes and
+    drivable area from ``maps``; one of ``WORLD_ERRORS`` if the scenario cannot run."""
+    log = SceneLog.read(scenes, row["location"], row["log"])
+    return load_world(row, log, maps.lanes(row["location"]), maps.drivable(row["location"]), tofg, config,
+                      scene_goals(scenes, row["location"], row["log"]))

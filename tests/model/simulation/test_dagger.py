@@ -23,6 +23,7 @@ from tofg_data.dataset.run import BuildConfig, build_shards
 from tofg_data.mining.mine import write_scenarios
 from tofg_data.shards.manifest import read_manifest
 from tofg_data.shards.shard_set import ShardSet, sha256_file
+from tofg_data.tofg.errors import SampleError
 from tofg_data.tofg.factorised import materialiser
 from tofg_data.tofg.sample import decode_provenance
 from tofg_model.simulation.config import SimulationConfig
@@ -125,7 +126,7 @@ def test_a_state_that_cannot_be_built_is_listed_not_dropped(city_scenes, city_sc
     import tofg_model.simulation.dagger as module
 
     def refuse(*args, **kwargs):
-        raise module.SampleError("made to fail")
+        raise SampleError("made to fail")
 
     monkeypatch.setattr(module, "build_tofg", refuse)
     summary = dagger(checkpoint, city_scenes, city_scenarios, base, tmp_path / "out", split="test", config=DRIVES)
