@@ -62,7 +62,7 @@ reproduce: $(STAMP)
 	$(VENV)/bin/tofg-model reproduce --budget $(BUDGET) --out reproduce_out/$(BUDGET) --results results/$(BUDGET)
 
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n 2
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_synth.py

@@ -13,6 +13,12 @@ from tofg_data.synth.generate import LOGS_DIR, MAPS_DIR, SynthConfig, generate
 EXACT = SynthConfig(logs=2, duration_s=40, seed=3, locations=("us-nv-las-vegas-strip", "sg-one-north"), noise=False)
 
 
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Tests marked ``long`` run first: with ``-n 2`` (``make test``) one worker takes the
+    minutes-long ones while the other works through the rest, so both end at about the same time."""
+    items.sort(key=lambda item: item.get_closest_marker("long") is None)
+
+
 class World:
     def __init__(self, root: Path, config: SynthConfig, stats) -> None:
         self.root = root

@@ -6,12 +6,14 @@ from __future__ import annotations
 import json
 
 import polars as pl
+import pytest
 from typer.testing import CliRunner
 
 from tofg_cli.model import app
 from tofg_model.experiments.reproduce import stage_names
 
 
+@pytest.mark.long
 def test_smoke_reproduction_runs_end_to_end_and_resumes(tmp_path):
     out, results = tmp_path / "reproduce", tmp_path / "results"
     args = ["reproduce", "--budget", "smoke", "--out", str(out), "--results", str(results)]
