@@ -10,7 +10,9 @@ the expert's way on from there as the target (``relabel.py``). Training the next
 base samples and these together is one DAgger iteration.
 
 The output is a new shard set: the base shard set's shards (linked or copied, each checked
-against the base manifest's sha256) and one more shard per driven scenario under ``dagger/``, in
+against the base manifest's sha256) and one more shard per driven scenario under ``dagger/<checkpoint>/`` (the first 12 hex digits of
+the driving checkpoint's sha256, so that a second iteration's base, which holds the first one's
+drives, keeps them beside the new ones), in
 the split its scenario was drawn from (``train`` by default: drives of another split stay in it, so
 no validation or test log reaches training). Scenarios are drawn as ``simulate`` draws them
 (``scenarios.py``). A scenario that cannot run is listed in the manifest's failures; a state
@@ -51,7 +53,7 @@ from tofg_model.simulation.rollout import observe, roll_out
 from tofg_model.simulation.scenarios import draw_scenarios
 from tofg_model.simulation.world import WORLD_ERRORS, read_world, scenario_name
 
-DAGGER_FOLDER = "dagger"  # the relabelled shards, inside the output shard set
+DAGGER_FOLDER = "dagger"  # the relabelled shards, inside the output shard set, a folder per driving checkpoint
 RECORDS = "_dagger"  # one record per driven scenario: what a resumed run reuses
 KIND = "dagger"  # the samples' scenario kind (provenance; inspect counts it)
 
@@ -87,6 +89,7 @@ class DaggerJob:
     tofg: TofgConfig
     storage: str
     out: Path
+    folder: str  # the shard set's folder of this checkpoint's drives
     index: int
     key: str  # the hash of everything the scenario's shard depends on
 
@@ -118,7 +121,7 @@ def relabel_drive(job: DaggerJob) -> dict:
     """Drive one scenario with the checkpoint and write its relabelled samples as one shard; the
     scenario's record (``failed`` with the reason if it cannot run)."""
     record_path = job.out / RECORDS / f"{job.index:05d}.json"
-    shard = f"{DAGGER_FOLDER}/{job.index:05d}.tofg"
+    shard = f"{job.folder}/{job.index:05d}.tofg"
     if record_path.is_file():
         record = json.loads(record_path.read_text(encoding="utf-8"))
         if record.get("key") == job.key and ("failed" in record or (job.out / shard).is_file()):
@@ -204,6 +207,11 @@ def dagger(checkpoint: Path, scenes: Path, scenarios: Path, base_shards: Path, o
     if canonical_json(saved.tofg_config.to_dict()) != canonical_json(manifest.config["tofg"]):
         raise ValueError(f"{checkpoint} was trained on another TOFG configuration than {base}'s: its relabelled "
                          "samples would not be of the same kind as the base set's")
+    checkpoint_sha256 = sha256_file(checkpoint)
+    folder = f"{DAGGER_FOLDER}/{checkpoint_sha256[:12]}"
+    if any(entry.file.startswith(folder + "/") for entry in manifest.shards):
+        raise ValueError(f"{base} already holds the drives of {checkpoint} ({folder}/): relabel a newer "
+                         "checkpoint's drives, or start from the set before them")
     rows = draw_scenarios(scenes, scenarios, split, config.simulation, saved.tofg_config)
     claim_folder(out, "tofg-model dagger")
     copy_base_shards(base, manifest, out)
@@ -211,10 +219,10 @@ def dagger(checkpoint: Path, scenes: Path, scenarios: Path, base_shards: Path, o
     maps = MapStore(scenes, cache_dir)
     for location in sorted({r["location"] for r in rows}):  # built once here, not by racing workers
         maps.lanes(location), maps.drivable(location), maps.static(location, saved.tofg_config)
-    inputs = {"checkpoint_sha256": sha256_file(checkpoint), "config": asdict(config),
+    inputs = {"checkpoint_sha256": checkpoint_sha256, "config": asdict(config),
               "storage": manifest.config["storage"]}
     jobs = [DaggerJob(scenes, cache_dir, row, checkpoint, config, saved.tofg_config, manifest.config["storage"], out,
-                      i, config_hash({**inputs, "scenario": scenario_name(row)})) for i, row in enumerate(rows)]
+                      folder, i, config_hash({**inputs, "scenario": scenario_name(row)})) for i, row in enumerate(rows)]
     records = []
     for record in make_executor(executor, workers, address).map_unordered(relabel_drive, jobs):
         records.append(record)

@@ -60,12 +60,13 @@ def test_the_states_are_sampled_while_the_experts_future_is_in_the_drive():
         DaggerConfig(every_s=0.75)
 
 
-def test_the_new_set_is_the_base_and_one_shard_per_drive_in_its_split(aggregated, base):
+def test_the_new_set_is_the_base_and_one_shard_per_drive_in_its_split(aggregated, base, checkpoint):
     out, summary = aggregated
     old, new = read_manifest(base), read_manifest(out)
     assert new.shards[:len(old.shards)] == old.shards and new.config == old.config
     added = new.shards[len(old.shards):]
-    assert [s.file for s in added] == [f"{DAGGER_FOLDER}/00000.tofg", f"{DAGGER_FOLDER}/00001.tofg"]
+    folder = f"{DAGGER_FOLDER}/{sha256_file(checkpoint)[:12]}"  # the driving checkpoint's folder
+    assert [s.file for s in added] == [f"{folder}/00000.tofg", f"{folder}/00001.tofg"]
     # drawn from the test split, they stay in it: no drive of a held-out log reaches training
     assert {s.split for s in added} == {"test"} and summary.scenarios == 2 and summary.failed == 0
     assert sum(s.samples for s in added) == summary.samples == 2 * 2 - summary.skipped
@@ -86,6 +87,22 @@ def test_the_relabelled_samples_are_the_states_the_planner_reached(aggregated, b
         assert provenance["dagger_step"] in (10, 20) and provenance["planner"] == "tofg-gat"
         assert np.isfinite(sample["target"]).all() and sample["target"].shape == (12, 3)
         assert len(sample["ego_nodes"]) > 0  # the TOFG was built, with the ego in it
+
+
+def test_a_second_iteration_keeps_the_first_ones_drives_beside_its_own(aggregated, city_scenes, city_scenarios,
+                                                                     checkpoint, tmp_path):
+    first, _ = aggregated
+    second = save_run(tmp_path / "second.pt", "lanegcn")  # another planner: another checkpoint
+    out = tmp_path / "second"
+    summary = dagger(second, city_scenes, city_scenarios, first, out, split="test", config=DRIVES)
+    old, new = read_manifest(first), read_manifest(out)
+    assert new.shards[:len(old.shards)] == old.shards and summary.scenarios == 2
+    assert {s.file.rsplit("/", 1)[0] for s in new.shards[len(old.shards):]} == \
+        {f"{DAGGER_FOLDER}/{sha256_file(second)[:12]}"}
+    assert CliRunner().invoke(data_app, ["verify", str(out)]).exit_code == 0
+    with pytest.raises(ValueError, match="already holds the drives of"):  # the same checkpoint's drives twice
+        dagger(checkpoint, city_scenes, city_scenarios, first, tmp_path / "again", split="test", config=DRIVES)
+    assert not (tmp_path / "again").exists()
 
 
 def test_a_rerun_reuses_every_drive(aggregated, city_scenes, city_scenarios, base, checkpoint):
