@@ -5,10 +5,12 @@ random 20 s drives of the test logs (``mine`` random anchors 20 s apart, ``split
 log's split), every seed's checkpoints and the reference planners -> the planners trained for the
 closed loop (lane changes, random anchors 6 s apart and a perturbed copy of every training row:
 ``tofg-data perturb``; the same logs in the same splits), compared and driven on the same drives ->
-one DAgger iteration of each planner (``tofg-model dagger``: its own drives of the training logs,
-relabelled by the expert, beside the planning shards; trained again and driven on the same drives)
--> ``RESULTS.md``, whose Table IV is the planners', beside the DAgger planners and the Table III
-checkpoints on the same drives.
+DAgger iterations of each planner (``tofg-model dagger``: its own drives of the training logs,
+relabelled by the expert, beside the set it was trained on; trained again and driven on the same
+drives; the second iteration drives the first one's planner)
+-> Table III again where the models have converged (``--budget converge``: the last stage, hours a
+seed on a CPU) -> ``RESULTS.md``, whose Table IV is the planners', beside the DAgger planners and
+the Table III checkpoints on the same drives.
 
 Each stage runs as the command a user would type (they are listed in RESULTS.md exactly as run) and
 leaves ``OUT/_stages/<stage>.json`` when it finishes: a rerun skips finished stages and resumes the
@@ -41,6 +43,7 @@ from pathlib import Path
 from tofg_data.atomic_files import json_text, write_text_atomic
 from tofg_data.output_folders import claim_folder, remove_owned_folder
 from tofg_data.shards.shard_set import ShardSet
+from tofg_model.training.budget import BUDGETS
 
 # how long a stage told to stop (SIGTERM) may take to stop its workers before it is killed
 STAGE_GRACE_S = 30.0
@@ -74,7 +77,11 @@ class Reproduction:
     planning_models: tuple[str, ...] = SIMULATED_MODELS
     planning_epochs: int | None = None
     planning_spacing_s: float = 6.0  # random anchors of the planning table
-    dagger_drives: int = 150  # training drives of each planner relabelled for its DAgger iteration
+    dagger_drives: int = 150  # training drives of each planner relabelled for each DAgger iteration
+    dagger_iterations: int = 2  # each on the set of the one before, driven by its planner
+    # Table III again with the `converge` budget (until validation stops improving), the last stage:
+    # hours a seed on a CPU, so it runs after everything else is there (0 epochs: no such stage)
+    converge_epochs: int = 0
 
     @property
     def hours(self) -> float:
@@ -87,10 +94,11 @@ REPRODUCTIONS: dict[str, Reproduction] = {
     # baseline), one epoch of a planning table three times the lane changes' size: the steps of
     # Table III's three epochs, so each planner costs what its Table III run did
     "cpu": Reproduction(logs=18, duration_s=600, preset="fast", seeds=(0, 1, 2), anchors_per_change=13,
-                        anchor_spacing_s=0.45, planning_models=("tofg-gat", "lanegcn"), planning_epochs=1),
+                        anchor_spacing_s=0.45, planning_models=("tofg-gat", "lanegcn"), planning_epochs=1,
+                        converge_epochs=BUDGETS["converge"].epochs),
     # six logs: a split by log needs a few per split, and a few minutes of driving hold few lane changes
     "smoke": Reproduction(logs=6, duration_s=120, preset="fast", seeds=(0,), anchors_per_change=6,
-                          planning_models=("tofg-gat",), planning_spacing_s=30.0, dagger_drives=2),
+                          planning_models=("tofg-gat",), planning_spacing_s=30.0, dagger_drives=2, converge_epochs=2),
 }
 
 
@@ -113,24 +121,32 @@ def commands(out: Path, budget: str, workers: int) -> dict[str, list[str]]:
     epochs = [] if r.planning_epochs is None else ["--epochs", str(r.planning_epochs)]
     planners = out / "planning_report" / "runs"
 
-    def dagger_runs(model: str, seed: int) -> Path:
-        return out / "dagger_report" / model / f"seed-{seed}"
-
-    # one DAgger iteration per planner: its own drives of the training logs, relabelled by the expert,
-    # beside the planning shards (a shard set per model and seed), then the model trained again on them;
-    # seed by seed, so that a run cut short has whole seeds to show
+    # DAgger iterations per planner: its own drives of the training logs, relabelled by the expert,
+    # beside the set it was trained on (a shard set per model and seed), then the model trained again
+    # from its seed on them; seed by seed, so that a run cut short has whole seeds to show
     dagger: dict[str, list[str]] = {}
     for seed in r.seeds:
-        for m in r.planning_models:
-            dagger[f"dagger-{m}-{seed}"] = [
-                "tofg-model", "dagger", "--checkpoint", str(planners / m / f"seed-{seed}" / "best.pt"), "--scenes",
-                str(scenes), "--scenarios", str(planning), "--shards", str(out / "planning_shards"), "--out",
-                str(out / "dagger" / m / f"seed-{seed}"), "--num", str(r.dagger_drives), "--workers", w]
-            dagger[f"compare-dagger-{m}-{seed}"] = [
-                "tofg-model", "compare", "--shards", str(out / "dagger" / m / f"seed-{seed}"), "--out",
-                str(dagger_runs(m, seed)), "--models", m, "--budget", budget, *epochs, "--seeds", str(seed)]
-        dagger[f"simulate-dagger-{seed}"] = simulate(seed, lambda m, k=seed: dagger_runs(m, k) / "runs" / m,
-                                                     "simulate_dagger", r.planning_models)
+        for i in range(1, r.dagger_iterations + 1):
+            n, before = dagger_suffix(i), dagger_suffix(i - 1)
+            for m in r.planning_models:
+                base = out / "planning_shards" if i == 1 else out / f"dagger{before}" / m / f"seed-{seed}"
+                driver = planners / m if i == 1 else out / f"dagger{before}_report" / m / f"seed-{seed}" / "runs" / m
+                relabelled = out / f"dagger{n}" / m / f"seed-{seed}"
+                dagger[f"dagger{n}-{m}-{seed}"] = [
+                    "tofg-model", "dagger", "--checkpoint", str(driver / f"seed-{seed}" / "best.pt"), "--scenes",
+                    str(scenes), "--scenarios", str(planning), "--shards", str(base), "--out", str(relabelled),
+                    "--num", str(r.dagger_drives), "--workers", w]
+                dagger[f"compare-dagger{n}-{m}-{seed}"] = [
+                    "tofg-model", "compare", "--shards", str(relabelled), "--out",
+                    str(out / f"dagger{n}_report" / m / f"seed-{seed}"), "--models", m, "--budget", budget, *epochs,
+                    "--seeds", str(seed)]
+            dagger[f"simulate-dagger{n}-{seed}"] = simulate(
+                seed, lambda m, k=seed, n=n: out / f"dagger{n}_report" / m / f"seed-{k}" / "runs" / m,
+                f"simulate_dagger{n}", r.planning_models)
+
+    converge = {} if not r.converge_epochs else {"compare-converge": [
+        "tofg-model", "compare", "--shards", str(shards), "--out", str(out / "converge_report"), "--models", "all",
+        "--budget", "converge", "--epochs", str(r.converge_epochs), "--seeds", seeds]}
 
     return {
         "synth": ["tofg-data", "synth", str(nuplan), "--logs", str(r.logs), "--duration-s", str(r.duration_s),
@@ -164,7 +180,14 @@ def commands(out: Path, budget: str, workers: int) -> dict[str, list[str]]:
         **{f"simulate-planning-{seed}": simulate(seed, lambda m: planners / m, "simulate_planning", r.planning_models)
            for seed in r.seeds},
         **dagger,
+        **converge,
     }
+
+
+def dagger_suffix(iteration: int) -> str:
+    """What DAgger iteration ``iteration``'s stages and folders carry after ``dagger``: nothing for
+    the first (as a reproduction run before there was a second named them), then its number."""
+    return "" if iteration == 1 else str(iteration)
 
 
 def reproduce(out: Path, budget: str = "cpu", results: Path | None = None, workers: int = 2,
@@ -243,6 +266,7 @@ def write_results(out: Path, budget: str, results: Path) -> Path:
     if (results / "compute.png").exists():
         lines += ["![validation ADE against training time](compute.png)", ""]
     lines += ["![errors](compare.png)", ""]
+    lines += _converged(out, r, results)
     lines += _against_the_paper({row["model"]: row for row in compared["rows"]}, compared["table_i"])
     lines += _table_iv(out, r, "simulate_planning", "## Table IV: closed-loop planning (`tofg-model simulate`)",
                        f"the planners trained for the closed loop ({', '.join(r.planning_models)}; `planning_report`: "
@@ -252,6 +276,10 @@ def write_results(out: Path, budget: str, results: Path) -> Path:
     lines += _table_iv(out, r, "simulate_dagger", "### The same drives, planned after one DAgger iteration",
                        f"the planners trained again on their own drives of {r.dagger_drives} training scenarios, "
                        "relabelled by the expert, beside the planning shards (`tofg-model dagger`; `dagger_report`)")
+    for i in range(2, r.dagger_iterations + 1):
+        lines += _table_iv(out, r, f"simulate_dagger{i}", f"### The same drives, planned after DAgger iteration {i}",
+                           f"the planners trained again on the drives of iteration {i - 1}'s planners, relabelled the "
+                           f"same way, beside that iteration's set (`dagger{i}_report`)")
     lines += _table_iv(out, r, "simulate", "### The same drives, planned by the Table III checkpoints",
                        "the Table III checkpoints, trained on lane changes alone")
     picture = out / "simulate_planning" / f"seed-{r.seeds[0]}" / "simulate.png"
@@ -266,6 +294,25 @@ def write_results(out: Path, budget: str, results: Path) -> Path:
     path = results / "RESULTS.md"
     write_text_atomic(path, "\n".join(lines) + "\n")
     return path
+
+
+def _converged(out: Path, r: Reproduction, results: Path) -> list[str]:
+    """The ``compare-converge`` stage's report (Table III where the models have converged), its
+    headings under this section's, and its curves against epochs and against training time."""
+    if not r.converge_epochs:
+        return []
+    report = out / "converge_report"
+    title = "## Table III where the models have converged (`--budget converge`)"
+    lines = [title, "", f"The same shards, models and seeds trained until the validation loss has not improved for "
+             f"{BUDGETS['converge'].patience} epochs (at most {r.converge_epochs}); the best-validation checkpoint of "
+             "each run, on the same test split.", ""]
+    lines += [f"##{line}" if line.startswith("#") else line
+              for line in (report / "compare.md").read_text(encoding="utf-8").splitlines()[1:]]
+    for picture, caption in (("curves.png", "validation ADE per epoch"), ("compute.png", "against training time")):
+        if (report / picture).exists():
+            shutil.copyfile(report / picture, results / f"converge_{picture}")
+            lines += ["", f"![converged: {caption}](converge_{picture})"]
+    return lines + [""]
 
 
 def stage_names(budget: str) -> tuple[str, ...]:

@@ -22,16 +22,25 @@ def test_smoke_reproduction_runs_end_to_end_and_resumes(tmp_path):
     text = (results / "RESULTS.md").read_text()
     assert "### Table III: trajectory prediction" in text and "### Table I: LaneGCN attention orders" in text
     assert "## Against the paper" in text and "## Commands, as run" in text
+    converged = text.split("## Table III where the models have converged")[1].split("## Against the paper")[0]
+    assert "#### Table III: trajectory prediction" in converged and "| tofg-gat | 2 / " in converged
+    assert (results / "converge_curves.png").exists()
     assert "## Table IV: closed-loop planning" in text and "| M_prog2exp ratio |" in text
     planned = text.split("## Table IV: closed-loop planning")[1]
     assert "Planned by the planners trained for the closed loop" in planned
     assert "### The same drives, planned by the Table III checkpoints" in planned
     assert "### The same drives, planned after one DAgger iteration" in planned
-    assert planned.count("| M_prog2exp ratio |") == 3  # all three tables are there, not a placeholder
+    assert "### The same drives, planned after DAgger iteration 2" in planned
+    assert planned.count("| M_prog2exp ratio |") == 4  # all four tables are there, not a placeholder
     assert (out / "planning_report" / "runs" / "tofg-gat" / "seed-0" / "best.pt").exists()
     relabelled = json.loads((out / "dagger" / "tofg-gat" / "seed-0" / "manifest.json").read_text())["shards"]
     assert sum(s["samples"] for s in relabelled if s["file"].startswith("dagger/")) > 0
     assert (out / "dagger_report" / "tofg-gat" / "seed-0" / "runs" / "tofg-gat" / "seed-0" / "best.pt").exists()
+    second = json.loads((out / "dagger2" / "tofg-gat" / "seed-0" / "manifest.json").read_text())["shards"]
+    # the second iteration's set: the first one's, its drives included, and the new drives beside them
+    new_folders = {s["file"].rsplit("/", 1)[0] for s in second[len(relabelled):]}
+    assert second[:len(relabelled)] == relabelled and new_folders
+    assert not new_folders & {s["file"].rsplit("/", 1)[0] for s in relabelled}
     perturbed = pl.read_parquet(out / "planning.parquet")
     assert (perturbed.filter(pl.col("split") == "train")["perturb_lateral_m"] != 0).sum() * 2 == \
         perturbed.filter(pl.col("split") == "train").height
