@@ -303,6 +303,8 @@ def _converged(out: Path, r: Reproduction, results: Path) -> list[str]:
         return []
     report = out / "converge_report"
     title = "## Table III where the models have converged (`--budget converge`)"
+    if not (report / "compare.md").exists():
+        return [title, "", "Not in this folder: the `compare-converge` stage has not written `converge_report`.", ""]
     lines = [title, "", f"The same shards, models and seeds trained until the validation loss has not improved for "
              f"{BUDGETS['converge'].patience} epochs (at most {r.converge_epochs}); the best-validation checkpoint of "
              "each run, on the same test split.", ""]

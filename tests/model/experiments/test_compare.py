@@ -100,6 +100,8 @@ def test_results_md_holds_the_tables_curves_and_commands(shards, report, tmp_pat
         "write `simulate/seed-*`" in text
     assert "### The same drives, planned after one DAgger iteration\n\nNot in this folder: the stages that " \
         "write `simulate_dagger/seed-*`" in text
+    assert "## Table III where the models have converged (`--budget converge`)\n\nNot in this folder: the " \
+        "`compare-converge` stage has not written `converge_report`." in text
     assert "Samples: train 6, val 3, test 3." in text and "Wall time of the whole reproduction" in text
     assert "### Table III: trajectory prediction" in text and ("### Table I:" in text) == (shards[0] == "lane-change")
     assert "### Margin over the best reference predictor" in text and "![validation ADE per epoch](curves.png)" in text
