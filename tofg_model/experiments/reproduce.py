@@ -318,7 +318,7 @@ def _converged(out: Path, r: Reproduction, results: Path) -> list[str]:
 
 
 def stage_names(budget: str) -> tuple[str, ...]:
-    """Every stage of a budget, in order: the fixed ones, then one closed-loop run per seed."""
+    """Every stage of a budget, in the order they run."""
     return tuple(commands(Path("."), budget, 1))
 
 

@@ -10,10 +10,10 @@ the expert's way on from there as the target (``relabel.py``). Training the next
 base samples and these together is one DAgger iteration.
 
 The output is a new shard set: the base shard set's shards (linked or copied, each checked
-against the base manifest's sha256) and one more shard per driven scenario under ``dagger/<checkpoint>/`` (the first 12 hex digits of
-the driving checkpoint's sha256, so that a second iteration's base, which holds the first one's
-drives, keeps them beside the new ones), in
-the split its scenario was drawn from (``train`` by default: drives of another split stay in it, so
+against the base manifest's sha256) and one more shard per driven scenario under
+``dagger/<checkpoint>/`` (the first 12 hex digits of the driving checkpoint's sha256: a second
+iteration's base holds the first one's drives, which stay beside the new ones), in the split its
+scenario was drawn from (``train`` by default: drives of another split stay in it, so
 no validation or test log reaches training). Scenarios are drawn as ``simulate`` draws them
 (``scenarios.py``). A scenario that cannot run is listed in the manifest's failures; a state
 too far from the expert's path to relabel is counted, not built. A run is resumable: a scenario
