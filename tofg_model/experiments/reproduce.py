@@ -126,23 +126,23 @@ def commands(out: Path, budget: str, workers: int) -> dict[str, list[str]]:
     # from its seed on them; seed by seed, so that a run cut short has whole seeds to show
     dagger: dict[str, list[str]] = {}
     for seed in r.seeds:
+        trained_on = {m: out / "planning_shards" for m in r.planning_models}  # each planner's shard set
+        runs = {m: planners / m for m in r.planning_models}  # the folder of its seed-<k> runs
         for i in range(1, r.dagger_iterations + 1):
-            n, before = dagger_suffix(i), dagger_suffix(i - 1)
+            n = dagger_suffix(i)
             for m in r.planning_models:
-                base = out / "planning_shards" if i == 1 else out / f"dagger{before}" / m / f"seed-{seed}"
-                driver = planners / m if i == 1 else out / f"dagger{before}_report" / m / f"seed-{seed}" / "runs" / m
                 relabelled = out / f"dagger{n}" / m / f"seed-{seed}"
+                retrained = out / f"dagger{n}_report" / m / f"seed-{seed}"
                 dagger[f"dagger{n}-{m}-{seed}"] = [
-                    "tofg-model", "dagger", "--checkpoint", str(driver / f"seed-{seed}" / "best.pt"), "--scenes",
-                    str(scenes), "--scenarios", str(planning), "--shards", str(base), "--out", str(relabelled),
+                    "tofg-model", "dagger", "--checkpoint", str(runs[m] / f"seed-{seed}" / "best.pt"), "--scenes",
+                    str(scenes), "--scenarios", str(planning), "--shards", str(trained_on[m]), "--out", str(relabelled),
                     "--num", str(r.dagger_drives), "--workers", w]
                 dagger[f"compare-dagger{n}-{m}-{seed}"] = [
-                    "tofg-model", "compare", "--shards", str(relabelled), "--out",
-                    str(out / f"dagger{n}_report" / m / f"seed-{seed}"), "--models", m, "--budget", budget, *epochs,
-                    "--seeds", str(seed)]
-            dagger[f"simulate-dagger{n}-{seed}"] = simulate(
-                seed, lambda m, k=seed, n=n: out / f"dagger{n}_report" / m / f"seed-{k}" / "runs" / m,
-                f"simulate_dagger{n}", r.planning_models)
+                    "tofg-model", "compare", "--shards", str(relabelled), "--out", str(retrained), "--models", m,
+                    "--budget", budget, *epochs, "--seeds", str(seed)]
+                trained_on[m], runs[m] = relabelled, retrained / "runs" / m
+            dagger[f"simulate-dagger{n}-{seed}"] = simulate(seed, lambda m, trained=dict(runs): trained[m],
+                                                            f"simulate_dagger{n}", r.planning_models)
 
     converge = {} if not r.converge_epochs else {"compare-converge": [
         "tofg-model", "compare", "--shards", str(shards), "--out", str(out / "converge_report"), "--models", "all",
