@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+import typer
 from typer.testing import CliRunner
 
 from tofg_cli.data import app as data_app
@@ -58,3 +59,26 @@ def test_every_command_summary_is_one_short_line(cli_app):
     for command in cli_app.registered_commands:
         summary = command.callback.__doc__.strip().split("\n\n")[0]
         assert "\n" not in summary and len(summary) <= 80 and summary.endswith((".", ")")), summary
+
+
+def _commands(group):
+    for command in group.commands.values():
+        yield command
+        if hasattr(command, "commands"):
+            yield from _commands(command)
+
+
+@pytest.mark.parametrize("cli_app", [data_app, model_app], ids=["tofg-data", "tofg-model"])
+def test_every_help_paragraph_is_reflowed_to_the_terminal(cli_app):
+    """Typer keeps a docstring's line breaks; each paragraph must reach Rich as one line, or an
+    80-column --help breaks every source line again and leaves one-word lines between them."""
+    commands = list(_commands(typer.main.get_command(cli_app)))
+    assert len(commands) >= 10
+    for command in commands:
+        for paragraph in (command.help or "").split("\n\n"):
+            assert "\n" not in paragraph, (command.name, paragraph)
+    result = runner.invoke(model_app, ["simulate", "--help"], terminal_width=80)
+    body = result.output.split("Usage:")[1].split("╭")[0]
+    assert "the planner replans every --replan-s from the TOFG" in " ".join(body.split())
+    lines = [line.strip() for line in body.splitlines()[2:] if line.strip()]
+    assert all(len(line) > 50 for line in lines[:-1]), lines  # filled lines, no ragged one-word ones

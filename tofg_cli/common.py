@@ -9,6 +9,7 @@ tests/test_cli_sweep.py holds every flag to that."""
 
 from __future__ import annotations
 
+import inspect
 import json
 import subprocess
 import sys
@@ -123,10 +124,24 @@ def cache_max_bytes(gb: float) -> int:
     return int(gb * 1e9)
 
 
+def unwrapped(text: str) -> str:
+    """``text`` with each paragraph on one line. Typer keeps a docstring's line breaks after its
+    first paragraph, and Rich then wraps each of those lines again to the terminal's width, which
+    leaves every other line a word or two long in an 80-column --help."""
+    return "\n\n".join(" ".join(paragraph.split()) for paragraph in inspect.cleandoc(text).split("\n\n"))
+
+
 class ErrorBoundary(TyperGroup):
     """The Typer group class of both apps: its commands' errors that ``ERRORS`` names end as one
     line on stderr with that exit code; and its usage errors are one line too where stderr is not
-    a terminal; and SIGTERM stops the command's workers and children (exit code 143)."""
+    a terminal; and SIGTERM stops the command's workers and children (exit code 143). Its
+    commands' help is reflowed (``unwrapped``) to the width --help is printed at."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        for command in self.commands.values():
+            if command.help:
+                command.help = unwrapped(command.help)
 
     def main(self, *args: Any, **kwargs: Any) -> Any:
         if not sys.stderr.isatty():  # Click's plain usage errors: one line, not a box wrapped to 80 columns
