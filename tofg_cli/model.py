@@ -30,6 +30,16 @@ BUDGET_HELP = ("Training budget: paper (Adam lr 1e-5, batch 3, 60 epochs), cpu (
                "tofg_model/training/budget.py), converge (cpu's settings until the validation loss stops improving) or "
                "smoke (tests); explicit flags override its fields.")
 
+CONTROLLER_HELP = ("How the ego follows a plan: perfect (the paper: placed on its poses) or lqr (nuPlan's closed-loop "
+                   "controller: an LQR tracker driving a kinematic bicycle; tofg_model/simulation/tracking.py).")
+
+
+def _check_controller(controller: str) -> None:
+    from tofg_model.simulation.config import CONTROLLERS
+
+    if controller not in CONTROLLERS:
+        raise OptionError("--controller", f"{controller!r}; choose from {', '.join(CONTROLLERS)}")
+
 
 def _budget(name: str) -> Budget:
     try:
@@ -356,6 +366,7 @@ def simulate(
     no_correction: bool = typer.Option(False, "--no-correction", help="The same as --correction off."),
     goal: str = typer.Option("mission", "--goal", help="Table IV's goal: mission (the scene's mission goal) or "
                                                        "end-of-drive (the expert's state at the end)."),
+    controller: str = typer.Option("perfect", "--controller", help=CONTROLLER_HELP),
     threads: int = typer.Option(1, "--threads", min=1, max=WORKERS_MAX,
                                 help="Torch threads per scenario (fixed, so the numbers never depend on --workers)."),
     workers: int = typer.Option(1, "--workers", min=1, max=WORKERS_MAX, help="Scenarios run in parallel."),
@@ -368,8 +379,9 @@ def simulate(
 
     Each of --num scenarios of the split runs --duration-s: the planner replans every --replan-s
     from the TOFG (and each baseline's inputs) rebuilt online from the simulated ego and the
-    replayed agents; the ego tracks the plan perfectly. Scored by the paper's Table IV metrics and
-    the nuPlan closed-loop metrics and score; tofg_model/simulation/README.md defines them all."""
+    replayed agents; the ego follows the plan perfectly (the paper) or by nuPlan's controller
+    (--controller lqr). Scored by the paper's Table IV metrics and the nuPlan closed-loop metrics
+    and score; tofg_model/simulation/README.md defines them all."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     from tofg_model.simulation.config import CORRECTION_MODES, GOALS, CorrectionConfig, SimulationConfig
@@ -386,8 +398,9 @@ def simulate(
         raise OptionError("--correction", f"{correction!r}; choose from {', '.join(CORRECTION_MODES)}")
     if goal not in GOALS:
         raise OptionError("--goal", f"{goal!r}; choose from {', '.join(GOALS)}")
+    _check_controller(controller)
     config = SimulationConfig(num=num, duration_s=duration_s, replan_s=replan_s, seed=seed, threads=threads,
-                              correction=CorrectionConfig(mode=mode), goal=goal)
+                              correction=CorrectionConfig(mode=mode), goal=goal, controller=controller)
     specs = tuple(references) + tuple(str(c) for c in checkpoints)
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=console) as bars:
@@ -435,6 +448,7 @@ def dagger(
     max_offset_m: float = typer.Option(3.0, "--max-offset-m", min=0.1, max=20.0,
                                        help="A state farther than this from the expert's path is not relabelled."),
     seed: int = typer.Option(0, "--seed", **SEED_RANGE, help="Seed of the drives' draw."),
+    controller: str = typer.Option("perfect", "--controller", help=CONTROLLER_HELP),
     workers: int = typer.Option(1, "--workers", min=1, max=WORKERS_MAX, help="Drives run in parallel."),
     executor: str = typer.Option("local", "--executor", help="local (process pool) or ray."),
     address: str | None = typer.Option(None, "--address", help="Ray cluster address (default: a local instance)."),
@@ -454,8 +468,10 @@ def dagger(
     from tofg_model.simulation.dagger import DaggerConfig, dagger as run_dagger
     from tofg_model.simulation.relabel import RelabelConfig
 
+    _check_controller(controller)
     try:
-        config = DaggerConfig(simulation=SimulationConfig(num=num, duration_s=duration_s, seed=seed),
+        config = DaggerConfig(simulation=SimulationConfig(num=num, duration_s=duration_s, seed=seed,
+                                                          controller=controller),
                               relabel=RelabelConfig(max_offset_m=max_offset_m), every_s=every_s)
     except ValueError as exc:
         raise OptionError("--every-s", str(exc)) from None

@@ -8,3 +8,4 @@ EGO_LENGTH_M = 5.176
 EGO_WIDTH_M = 2.297
 EGO_HEIGHT_M = 1.777
 EGO_REAR_AXLE_TO_CENTER_M = 1.461
+EGO_WHEEL_BASE_M = 3.089  # rear axle to front axle: the kinematic bicycle model's length

@@ -24,9 +24,10 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 
-from tofg_model.simulation.config import CorrectionConfig
+from tofg_model.simulation.config import CorrectionConfig, TrackerConfig
 from tofg_model.simulation.nuplan_metrics.boxes import box_corners, ego_corners_at, polygons
 from tofg_model.simulation.plan import Plan
+from tofg_model.simulation.tracking import VehicleState, track
 from tofg_model.simulation.world import ScenarioWorld, box_rows
 
 
@@ -37,24 +38,46 @@ class Corrected:
     yaw: np.ndarray
     fraction: float  # of the planned motion taken (1: as planned, 0: stopped)
     reason: str  # why the plan as made was refused: "", "agent", "road" or "agent+road"
+    vehicle: VehicleState | None = None  # the bicycle's state at the last step, when it is tracked
 
 
-def follow(plan: Plan, world: ScenarioWorld, step: int, steps: int, config: CorrectionConfig) -> Corrected:
+def follow(plan: Plan, world: ScenarioWorld, step: int, steps: int, config: CorrectionConfig,
+           vehicle: VehicleState | None = None, tracker: TrackerConfig = TrackerConfig()) -> Corrected:
     """The ego's poses at steps ``step + 1 .. step + steps`` along ``plan`` (made at ``step``, whose
-    pose at 0 is the ego's), corrected if ``config.enabled``."""
+    pose at 0 is the ego's), corrected if ``config.enabled``. Placed on the plan's poses (perfect
+    tracking), or, given the bicycle's ``vehicle`` state, driven along it by the LQR tracker
+    (tracking.py). Then a shortened step is the plan slowed to that fraction of its pace, a stop
+    is the plan held at its start, which the bicycle brakes to as it can, and each is checked
+    along the tracked drive ``config.tracked_lookahead_s`` ahead (within the drive), not only to
+    the next replan: braking takes longer than a replan."""
     t = world.time_s
-    elapsed = t[step + 1:step + steps + 1] - t[step]
+    checked = steps
+    if vehicle is not None and config.enabled:
+        checked = max(steps, min(int(round(config.tracked_lookahead_s / (t[1] - t[0]))), len(t) - 1 - step))
+    elapsed = t[step + 1:step + checked + 1] - t[step]
+
+    def move(fraction: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, VehicleState | None]:
+        if vehicle is None:
+            return (*plan.pose_at(fraction * elapsed), None)
+        states = track(plan.slowed(fraction), vehicle, elapsed, tracker)
+        return (np.array([s.x for s in states]), np.array([s.y for s in states]), np.array([s.yaw for s in states]),
+                states[steps - 1])
+
+    def taken(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, state: VehicleState | None, fraction: float,
+              reason: str) -> Corrected:
+        return Corrected(x[:steps], y[:steps], yaw[:steps], fraction, reason, state)
+
     if not config.enabled:
-        return Corrected(*plan.pose_at(elapsed), fraction=1.0, reason="")
-    checker = _Checker(world, step, steps, config.mode, *plan.pose_at(np.zeros(1)))
+        return taken(*move(1.0), 1.0, "")
+    checker = _Checker(world, step, checked, config.mode, *plan.pose_at(np.zeros(1)))
     reason = ""
     for fraction in config.fractions:
-        x, y, yaw = plan.pose_at(fraction * elapsed)
+        x, y, yaw, state = move(fraction)
         if fraction == 0.0:
-            return Corrected(x, y, yaw, fraction, reason)
+            return taken(x, y, yaw, state, fraction, reason)
         unsafe = checker.unsafe(x, y, yaw, config.drivable_tolerance_m)
         if not unsafe:
-            return Corrected(x, y, yaw, fraction, reason)
+            return taken(x, y, yaw, state, fraction, reason)
         reason = reason or unsafe
     raise AssertionError("unreachable: the fractions end with a stop")
 

@@ -1,5 +1,6 @@
 """A plan: the poses a planner wants the ego (rear axle) at, at times after the replan, in the
-global frame; the ego tracks it perfectly (paper IV.B), linearly between its poses."""
+global frame; the ego tracks it perfectly (paper IV.B), linearly between its poses, or as
+nuPlan's controller drives it (tracking.py)."""
 
 from __future__ import annotations
 
@@ -25,6 +26,16 @@ class Plan:
             raise ValueError("a plan needs >= 2 poses at increasing times from 0")
         if not all(np.isfinite(v).all() for v in (self.x, self.y, self.yaw)):
             raise ValueError("the planner returned a plan with NaN or infinite poses")
+
+    def slowed(self, fraction: float) -> Plan:
+        """This plan at ``fraction`` (0..1) of its pace: its pose at t is this plan's at fraction x t;
+        at 0, held at its start for as long as this plan lasts."""
+        if fraction == 1.0:
+            return self
+        if fraction == 0.0:
+            return Plan(time_s=self.time_s, x=np.full_like(self.x, self.x[0]), y=np.full_like(self.y, self.y[0]),
+                        yaw=np.full_like(self.yaw, self.yaw[0]))
+        return Plan(time_s=self.time_s / fraction, x=self.x, y=self.y, yaw=self.yaw)
 
     def pose_at(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """x, y, yaw at times ``t_s`` (held at the last pose past the plan's end)."""

@@ -113,6 +113,13 @@ def _std(values: list[float | None]) -> float | None:
     return float(np.std(finite)) if finite else None
 
 
+def controller_text(config: dict) -> str:
+    """How the run's ego followed its plans (a record from before the option followed them perfectly)."""
+    if config.get("controller", "perfect") == "perfect":
+        return "perfect tracking"
+    return "the ego driven by nuPlan's LQR tracker and kinematic bicycle (the expert replays the log)"
+
+
 def correction_mode(config: dict) -> str:
     """The auto-correction's mode of a record's config ("causal", "oracle" or "off"); records
     written before the mode existed had only ``enabled``, and their correction was the oracle."""
@@ -154,7 +161,7 @@ def markdown(record: dict) -> str:
         f"{len(ok)} scenarios of the {record['split']} split of `{record['scenarios']}`"
         + (f" ({c['num']} asked for: only {len(record['results'])} non-overlapping drives fit in its logs)"
            if len(record["results"]) < c["num"] else "") + f", {c['duration_s']:g} s each, "
-        f"the ego state every {c['step_s']:g} s, a replan every {c['replan_s']:g} s, perfect tracking, agents "
+        f"the ego state every {c['step_s']:g} s, a replan every {c['replan_s']:g} s, {controller_text(c)}, agents "
         f"replayed from the log (non-reactive); auto-correction {correction_mode(c)}; Table IV's goal: {goal_text}; "
         "errors at the box centre. Means over the scenarios ± their standard deviation over the drives (one run: "
         "no seed spread here).", ""]

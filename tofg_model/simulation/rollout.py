@@ -1,7 +1,8 @@
 """One scenario driven by one planner: replan every ``replan_s`` on what the planner has at that
 time (``observe``: the log up to the current frame with the ego's simulated past, the map, the
-route, the mission goal), follow the plan perfectly (corrected if unsafe) to the next replan,
-record everything. The expert, an oracle, replays the log on a path of its own."""
+route, the mission goal), follow the plan (perfectly, or by nuPlan's controller; corrected if
+unsafe) to the next replan, record everything. The expert, an oracle, replays the log on a path
+of its own, never tracked."""
 
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ from tofg_model.simulation.ego_log import observed_log
 from tofg_model.simulation.nuplan_metrics.trace import EgoTrace
 from tofg_model.simulation.planners.base import Planner, PlannerInput
 from tofg_model.simulation.planners.expert import ExpertPlanner
+from tofg_model.simulation.tracking import VehicleState
 from tofg_model.simulation.world import ScenarioWorld
 
 
@@ -53,9 +55,13 @@ def state_speed_mps(world: ScenarioWorld, x: np.ndarray, y: np.ndarray) -> np.nd
     """(S + 1,) the speed of each simulated state: the log's at the start, then that of the straight,
     constant-speed motion that reached the state (the simulator's motion between steps; the
     velocity the next replan sees, ego_log.simulated_log)."""
+    return np.concatenate([[start_speed_mps(world)], np.hypot(np.diff(x), np.diff(y)) / np.diff(world.time_s)])
+
+
+def start_speed_mps(world: ScenarioWorld) -> float:
+    """The logged ego's speed at the drive's first frame."""
     f0 = world.frames[0]
-    start = np.hypot(world.log.ego_vx[f0], world.log.ego_vy[f0])
-    return np.concatenate([[start], np.hypot(np.diff(x), np.diff(y)) / np.diff(world.time_s)])
+    return float(np.hypot(world.log.ego_vx[f0], world.log.ego_vy[f0]))
 
 
 def roll_out(world: ScenarioWorld, planner: Planner | ExpertPlanner, config: SimulationConfig,
@@ -70,13 +76,17 @@ def roll_out(world: ScenarioWorld, planner: Planner | ExpertPlanner, config: Sim
     fraction, build_s, inference_s = np.ones(len(replans)), np.zeros(len(replans)), np.zeros(len(replans))
     reasons = []
     correction = config.correction if planner.corrected else replace(config.correction, mode="off")
+    vehicle = None  # the bicycle's state, when the ego is driven by nuPlan's controller; the log is not
+    if config.controller == "lqr" and not isinstance(planner, ExpertPlanner):
+        vehicle = VehicleState(x=float(x[0]), y=float(y[0]), yaw=float(yaw[0]), speed_mps=start_speed_mps(world))
     for r, k in enumerate(replans):
         if isinstance(planner, ExpertPlanner):
             plan, timing = planner.replay(expert, k)
         else:
             plan, timing = planner.plan(observe(world, k, x, y, yaw))
         n = min(every, steps - k)
-        moved = follow(plan, world, k, n, correction)
+        moved = follow(plan, world, k, n, correction, vehicle, config.tracker)
+        vehicle = moved.vehicle
         x[k + 1:k + n + 1], y[k + 1:k + n + 1], yaw[k + 1:k + n + 1] = moved.x, moved.y, moved.yaw
         fraction[r], build_s[r], inference_s[r] = moved.fraction, timing.build_s, timing.inference_s
         reasons.append(moved.reason)

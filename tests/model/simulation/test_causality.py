@@ -134,10 +134,12 @@ def _appearing_car(world: ScenarioWorld, ego: EgoTrace, k: int) -> ScenarioWorld
     return replace(world, log=replace(log, box_x=box_x))
 
 
-@pytest.mark.parametrize(("mode", "same"), [("causal", True), ("off", True), ("oracle", False)])
-def test_the_default_correction_does_not_see_the_future_and_the_oracle_does(world, mode, same):
+@pytest.mark.parametrize(("mode", "controller", "same"), [("causal", "perfect", True), ("off", "perfect", True),
+                                                         ("oracle", "perfect", False), ("causal", "lqr", True),
+                                                         ("oracle", "lqr", False)])
+def test_the_default_correction_does_not_see_the_future_and_the_oracle_does(world, mode, controller, same):
     k = 20  # a replan step
-    config = replace(PROTOCOL, correction=CorrectionConfig(mode=mode))
+    config = replace(PROTOCOL, correction=CorrectionConfig(mode=mode), controller=controller)
     base = roll_out(world, ConstantVelocityPlanner(), config)
     assert base.ego.speed_mps[k] > 5.0  # it would reach the car before the next replan
     changed = roll_out(_appearing_car(world, base.ego, k), ConstantVelocityPlanner(), config)
@@ -145,8 +147,11 @@ def test_the_default_correction_does_not_see_the_future_and_the_oracle_does(worl
     upto = k + PROTOCOL.steps_per_replan + 1
     assert all(np.array_equal(getattr(base.ego, f)[:upto], getattr(changed.ego, f)[:upto])
                for f in ("x", "y", "yaw")) == same
-    if mode == "oracle":  # it saw the hidden car and stopped short at step k
-        assert changed.fraction[k // PROTOCOL.steps_per_replan] < 1 == base.fraction[k // PROTOCOL.steps_per_replan]
+    r = k // PROTOCOL.steps_per_replan
+    if mode == "oracle" and controller == "perfect":  # it saw the hidden car and stopped short at step k
+        assert changed.fraction[r] < 1 == base.fraction[r]
+    if mode == "oracle" and controller == "lqr":  # its 3 s look ahead sees more of the log: the car too
+        assert changed.fraction[r] < base.fraction[r]
     assert CorrectionConfig().mode == "causal"
 
 

@@ -298,9 +298,15 @@ def test_the_command_writes_the_table_the_record_and_the_picture(city_scenes, ci
     bad = CliRunner().invoke(app, ["simulate", "--scenes", str(city_scenes), "--scenarios", str(city_scenarios),
                                    "--correction", "psychic", "--out", str(out)])
     assert bad.exit_code == 2 and "--correction: 'psychic'; choose from causal, oracle, off" in bad.output
+    bad = CliRunner().invoke(app, ["simulate", "--scenes", str(city_scenes), "--scenarios", str(city_scenarios),
+                                   "--controller", "pid", "--out", str(out)])
+    assert bad.exit_code == 2 and "--controller: 'pid'; choose from perfect, lqr" in bad.output
     alias = CliRunner().invoke(app, ["simulate", "--scenes", str(city_scenes), "--scenarios", str(city_scenarios),
                                      "--num", "1", "--duration-s", "2", "--planners", "expert", "--no-correction",
-                                     "--goal", "end-of-drive", "--out", str(tmp_path / "alias")])
+                                     "--goal", "end-of-drive", "--controller", "lqr", "--out", str(tmp_path / "alias")])
     assert alias.exit_code == 0, alias.output
     record = json.loads((tmp_path / "alias" / "simulate.json").read_text(encoding="utf-8"))
     assert record["config"]["correction"]["mode"] == "off" and record["results"][0]["goal"]["kind"] == "end-of-drive"
+    assert record["config"]["controller"] == "lqr" and record["config"]["tracker"]["horizon_steps"] == 10
+    assert "nuPlan's LQR tracker and kinematic bicycle" in (tmp_path / "alias" / "simulate.md").read_text(encoding="utf-8")
+    assert "perfect tracking" in table

@@ -132,7 +132,8 @@ def test_the_command_summarises_and_refuses_bad_flags(city_scenes, city_scenario
     assert "1 drives (0 reused, 0 could not run): 1 relabelled samples" in result.output
     bad = CliRunner().invoke(app, [*args, "--every-s", "0.7", "--out", str(tmp_path / "bad")])
     assert bad.exit_code == 2 and "--every-s" in bad.output and "multiple of the replan interval" in bad.output
-    for flag, value in (("--num", "0"), ("--duration-s", "6"), ("--max-offset-m", "0"), ("--workers", "0")):
+    for flag, value in (("--num", "0"), ("--duration-s", "6"), ("--max-offset-m", "0"), ("--workers", "0"),
+                        ("--controller", "pid")):
         bad = CliRunner().invoke(app, [*args, flag, value, "--out", str(tmp_path / "bad")])
         assert bad.exit_code == 2 and flag in bad.output
     assert not (tmp_path / "bad").exists()
