@@ -10,7 +10,9 @@ Layout (``FORMAT``)::
     train_config     TrainConfig.to_dict()
     data             {"location", "config_hash": the manifest's, "tofg": the manifest's config["tofg"]}
     progress         {"epoch": epochs finished, "batches_done": of the next one, "world_size",
-                      "train_loss_sum", "train_samples", "seconds": of that partial epoch}
+                      "train_loss_sum", "train_samples", "seconds": of that partial epoch,
+                      "stale_epochs": finished epochs that did not improve the best validation
+                      loss (the plateau schedule's halvings; absent in older checkpoints: 0)}
     best             {"val_loss", "epoch"} of the best epoch so far (val_loss inf before the first)
 
 No RNG state is stored: every training step seeds torch from (seed, epoch, step, rank), so a
@@ -139,6 +141,9 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
         found = checkpoint.get("format") if isinstance(checkpoint, dict) else type(checkpoint).__name__
         raise CheckpointError(f"{path}: not a {FORMAT} checkpoint (format {found!r})")
     _check_layout(checkpoint, _LAYOUT, str(path), "")
+    stale = checkpoint["progress"].get("stale_epochs", 0)  # optional: checkpoints before the plateau schedule
+    if not isinstance(stale, int) or isinstance(stale, bool) or stale < 0:
+        raise CheckpointError(f"{path}: 'progress.stale_epochs' is {stale!r}, not an int >= 0")
     _check_settings(checkpoint, path)
     for name, value in checkpoint["model"]["state"].items():
         if not isinstance(name, str) or not isinstance(value, torch.Tensor):

@@ -72,6 +72,8 @@ def test_saved_values_of_the_wrong_kind(tmp_path):
     refused(path, r"not a tofg-model-checkpoint/1 checkpoint \(format 'list'\)")
     cases = [(lambda c: c.pop("data"), r"no 'data' in the checkpoint"),
              (lambda c: c["progress"].update(epoch=-1), r"'progress\.epoch' is -1, not an int >= 0"),
+             (lambda c: c["progress"].update(stale_epochs=-2), r"'progress\.stale_epochs' is -2, not an int >= 0"),
+             (lambda c: c["progress"].update(stale_epochs=True), r"'progress\.stale_epochs' is True"),
              (lambda c: c["model"].update(config=[1, 2]), r"'model\.config' is \[1, 2\], not dict"),
              (lambda c: c["train_config"].update(batch_size="3"), r"'train_config\.batch_size' is '3'"),
              (lambda c: c["model"]["state"].update(extra=3), r"model\.state\['extra'\] is not a named tensor")]

@@ -305,9 +305,9 @@ def _converged(out: Path, r: Reproduction, results: Path) -> list[str]:
     title = "## Table III where the models have converged (`--budget converge`)"
     if not (report / "compare.md").exists():
         return [title, "", "Not in this folder: the `compare-converge` stage has not written `converge_report`.", ""]
-    lines = [title, "", f"The same shards, models and seeds trained until the validation loss has not improved for "
-             f"{BUDGETS['converge'].patience} epochs (at most {r.converge_epochs}); the best-validation checkpoint of "
-             "each run, on the same test split.", ""]
+    lines = [title, "", "The same shards, models and seeds trained at a rate halved at each epoch without a better "
+             f"validation loss, until there has been none for {BUDGETS['converge'].patience} epochs (at most "
+             f"{r.converge_epochs}); the best-validation checkpoint of each run, on the same test split.", ""]
     lines += [f"##{line}" if line.startswith("#") else line
               for line in (report / "compare.md").read_text(encoding="utf-8").splitlines()[1:]]
     for picture, caption in (("curves.png", "validation ADE per epoch"), ("compute.png", "against training time")):

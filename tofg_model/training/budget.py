@@ -9,9 +9,12 @@ training settings below; any explicit flag overrides its field.
   results/cpu/RESULTS.md has the measured time). A higher rate with warm-up, cosine decay and
   gradient clipping; why: ``tofg_model/models/README.md``, Learning. TOFG-GAT's ~0.22 s per
   training sample on this CPU is what limits the epochs.
-- ``converge``: the ``cpu`` settings run until the validation loss has not improved for 3 epochs
-  (at most 30): where the models have converged, not where a time budget stopped them. Hours per
-  seed for TOFG-GAT on a 2-core machine.
+- ``converge``: the ``cpu`` settings with the rate halved at each epoch that does not improve the
+  validation loss (``plateau``), run until it has not improved for 3 epochs (at most 30): where the
+  models have converged, not where a time budget stopped them. Hours per seed for TOFG-GAT on a
+  2-core machine. Cosine decay over the cap, its first form, left a run that stopped early at a
+  high rate: on one world TOFG-GAT stopped at epoch 7 with a validation ADE of 2.48 m at half the
+  rate, where the 3-epoch ``cpu`` budget, annealed to 0, reached 2.08 m.
 - ``smoke``: one short epoch, for tests and for checking that a pipeline runs.
 """
 
@@ -40,9 +43,9 @@ class Budget:
 BUDGETS: dict[str, Budget] = {
     "paper": Budget(epochs=60, lr=1e-5, batch_size=3, schedule="constant", warmup_steps=0, grad_clip_norm=0.0),
     "cpu": Budget(epochs=3, lr=1e-3, batch_size=16, schedule="cosine", warmup_steps=50, grad_clip_norm=5.0),
-    # the cpu budget's settings trained until the validation loss has not improved for 3 epochs, at
-    # most 30 (cosine over the cap: a run that stops early has not annealed fully)
-    "converge": Budget(epochs=30, lr=1e-3, batch_size=16, schedule="cosine", warmup_steps=50, grad_clip_norm=5.0,
+    # the cpu budget's settings, the rate halved at each epoch without a better validation loss,
+    # until there has been none for 3 epochs (at most 30)
+    "converge": Budget(epochs=30, lr=1e-3, batch_size=16, schedule="plateau", warmup_steps=50, grad_clip_norm=5.0,
                        patience=3),
     "smoke": Budget(epochs=1, lr=1e-3, batch_size=4, schedule="constant", warmup_steps=0, grad_clip_norm=5.0),
 }

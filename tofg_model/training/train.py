@@ -85,8 +85,9 @@ class TrainConfig:
     batch_size: int = 3
     seed: int = 0
     heading_weight: float = 1.0
-    # the learning rate per step (schedule.py): "constant" (the paper's) or "cosine" decay to 0
-    # over the run, after a linear warm-up of warmup_steps; grad_clip_norm 0 clips nothing
+    # the learning rate per step (schedule.py): "constant" (the paper's), "cosine" decay to 0 over
+    # the run or "plateau" (halved at each epoch that does not improve the validation loss), after a
+    # linear warm-up of warmup_steps; grad_clip_norm 0 clips nothing
     schedule: str = "constant"
     warmup_steps: int = 0
     grad_clip_norm: float = 0.0
@@ -262,11 +263,12 @@ class _Run:
         torch.manual_seed(config.seed)  # the same initial weights on every rank
         self.model = bounded_model(config.model, config.model_config)
         self.progress: dict[str, Any] = {"epoch": 0, "batches_done": 0, "world_size": dist.world_size,
-                                         "train_loss_sum": 0.0, "train_samples": 0, "seconds": 0.0}
+                                         "train_loss_sum": 0.0, "train_samples": 0, "seconds": 0.0,
+                                         "stale_epochs": 0}
         self.best: dict[str, Any] = {"val_loss": math.inf, "epoch": 0}
         if checkpoint is not None:
             load_weights(self.model, checkpoint.state, out / LAST)
-            self.progress = {**checkpoint.progress, "world_size": dist.world_size}
+            self.progress = {"stale_epochs": 0, **checkpoint.progress, "world_size": dist.world_size}
             if not dist.is_main:  # rank 0 carries the interrupted epoch's loss sums of all ranks
                 self.progress.update(train_loss_sum=0.0, train_samples=0)
             self.best = dict(checkpoint.best)
@@ -323,7 +325,7 @@ class _Run:
             torch.manual_seed(step_seed(config.seed, epoch, step, dist.rank))
             for group in self.optimizer.param_groups:  # a function of the step alone: resumes exactly
                 group["lr"] = learning_rate(config.lr, config.schedule, config.warmup_steps, epoch * steps + step,
-                                            config.epochs * steps)
+                                            config.epochs * steps, progress["stale_epochs"])
             batch = batch.to(dist.device)
             loss = self.stepper(batch)
             self.optimizer.zero_grad(set_to_none=True)
@@ -355,6 +357,8 @@ class _Run:
         improved = val.loss < self.best["val_loss"]
         if improved:
             self.best = {"val_loss": val.loss, "epoch": epoch + 1}
+        else:
+            progress["stale_epochs"] += 1
         if dist.is_main:
             if improved:
                 save_checkpoint(self.out / BEST, self.state())

@@ -30,6 +30,7 @@ from tofg_model.evaluate import evaluate_checkpoint
 from tofg_model.metrics import trajectory_errors
 from tofg_model.models import build_model
 from tofg_model.models.tofg_gat import LITERAL_TOFG_GAT
+from tofg_model.training.schedule import learning_rate
 from tofg_model.training.train import StopRequests, TrainConfig, TrainingInterrupted, train
 
 REPO = Path(__file__).resolve().parents[3]
@@ -87,7 +88,7 @@ def test_cli_train_writes_the_run_and_evaluate_prints_the_table(shard_root, tmp_
     assert best["progress"]["epoch"] == best_epoch and best["best"]["val_loss"] == pytest.approx(
         min(r["val_loss"] for r in lines), rel=1e-12)
     assert last["progress"] == {"epoch": 2, "batches_done": 0, "world_size": 1, "train_loss_sum": 0.0,
-                                "train_samples": 0, "seconds": 0.0}
+                                "train_samples": 0, "seconds": 0.0, "stale_epochs": int(best_epoch == 1)}
     assert last["train_config"] == config(batch_size=3).to_dict()
     manifest = ShardSet.open(shard_root, cache_dir=tmp_path / "cache").manifest
     assert last["data"] == {"location": str(shard_root), "config_hash": manifest.config_hash,
@@ -175,6 +176,26 @@ def test_patience_stops_a_run_once_validation_has_not_improved_for_that_many_epo
             break
     assert expected is not None and len(losses) == expected < 8, losses
     assert result.epochs == expected and result.best_epoch == best
+
+
+def test_the_plateau_schedule_halves_the_rate_at_each_epoch_without_a_better_validation_loss(shard_root, tmp_path):
+    """converge's schedule: each epoch runs at lr x 0.5^(earlier epochs that did not improve the best
+    validation loss); the count is in the checkpoint, so a resumed run continues at its rate."""
+    assert learning_rate(1e-3, "plateau", 0, 500, 1000, stale_epochs=3) == 1e-3 / 8
+    assert learning_rate(1e-3, "plateau", 10, 4, 1000, stale_epochs=1) == pytest.approx(1e-3 * 0.5 * 5 / 10)
+    run = tmp_path / "run"
+    train(shard_root, run, config(epochs=4, lr=0.3, schedule="plateau"), cache_dir=tmp_path / "cache")
+    losses = [r["val_loss"] for r in metrics_lines(run)]
+    stale = [loss >= min(losses[:e], default=float("inf")) for e, loss in enumerate(losses)]
+    assert sum(stale[:-1]) >= 1, losses  # at this rate some epoch does not improve: the check can fail
+    last = load_checkpoint(run / "last.pt")
+    assert last["progress"]["stale_epochs"] == sum(stale)
+    assert last["optimizer"]["param_groups"][0]["lr"] == pytest.approx(0.3 * 0.5 ** sum(stale[:-1]))
+    resumed = train(shard_root, run, config(epochs=5, lr=0.3, schedule="plateau"), resume=True,
+                    cache_dir=tmp_path / "cache")
+    assert resumed.epochs == 5
+    assert load_checkpoint(run / "last.pt")["optimizer"]["param_groups"][0]["lr"] == pytest.approx(
+        0.3 * 0.5 ** sum(stale))
 
 
 def test_interrupted_run_resumes_to_the_weights_of_an_uninterrupted_one(shard_root, tmp_path, monkeypatch):
