@@ -39,7 +39,7 @@ INITIAL_CURVATURE_PENALTY = 1e-10  # keeps the curvature fit unique when the pla
 @dataclass(frozen=True)
 class VehicleState:
     """The bicycle's state at the rear axle: pose, speed along the heading, steering angle, and the
-    acceleration and steering rate its lags carry from the last step."""
+    acceleration its lag carries from the last step."""
 
     x: float
     y: float
@@ -47,7 +47,6 @@ class VehicleState:
     speed_mps: float
     steering_rad: float = 0.0
     accel_mps2: float = 0.0
-    steering_rate_rps: float = 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -134,7 +133,7 @@ def _propagate(state: VehicleState, accel_cmd: float, steering_rate_cmd: float, 
     ideal_steering = state.steering_rad + step_s * steering_rate_cmd
     steering = state.steering_rad + step_s / (step_s + config.steering_time_constant_s) * (
         ideal_steering - state.steering_rad)
-    steering_rate = (steering - state.steering_rad) / step_s
+    steering_rate = (steering - state.steering_rad) / step_s  # the lagged rate, integrated below (the devkit's order)
     yaw_rate = state.speed_mps * np.tan(state.steering_rad) / config.wheel_base_m
     return VehicleState(
         x=float(state.x + state.speed_mps * np.cos(state.yaw) * step_s),
@@ -143,7 +142,7 @@ def _propagate(state: VehicleState, accel_cmd: float, steering_rate_cmd: float, 
         speed_mps=float(state.speed_mps + accel * step_s),
         steering_rad=float(np.clip(state.steering_rad + steering_rate * step_s, -config.max_steering_rad,
                                    config.max_steering_rad)),
-        accel_mps2=accel, steering_rate_rps=steering_rate)
+        accel_mps2=accel)
 
 
 def track(plan: Plan, state: VehicleState, elapsed_s: np.ndarray, config: TrackerConfig) -> list[VehicleState]:
