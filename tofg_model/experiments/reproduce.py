@@ -7,7 +7,8 @@ closed loop (lane changes, random anchors 6 s apart and a perturbed copy of ever
 ``tofg-data perturb``; the same logs in the same splits), compared and driven on the same drives ->
 DAgger iterations of each planner (``tofg-model dagger``: its own drives of the training logs,
 relabelled by the expert, beside the set it was trained on; trained again and driven on the same
-drives; the second iteration drives the first one's planner)
+drives; the second iteration drives the first one's planner) -> the last iteration's planners on
+the same drives, driven by nuPlan's controller (``--controller lqr``) instead of perfect tracking
 -> Table III again where the models have converged (``--budget converge``: the last stage, hours a
 seed on a CPU) -> ``RESULTS.md``, whose Table IV is the planners', beside the DAgger planners and
 the Table III checkpoints on the same drives.
@@ -111,12 +112,14 @@ def commands(out: Path, budget: str, workers: int) -> dict[str, list[str]]:
     seeds = ",".join(map(str, r.seeds))
     w = str(workers)
 
-    def simulate(seed: int, runs: Callable[[str], Path], folder: str, models: tuple[str, ...]) -> list[str]:
+    def simulate(seed: int, runs: Callable[[str], Path], folder: str, models: tuple[str, ...],
+                 controller: str = "perfect") -> list[str]:
         """``runs(model)``: the folder of the model's ``seed-<k>`` runs."""
         return ["tofg-model", "simulate", "--scenes", str(scenes), "--scenarios", str(out / "random.parquet"),
                 "--split", "test", "--num", "50", "--workers", w, "--planners", "expert,constant-velocity,idm",
                 "--out", str(out / folder / f"seed-{seed}"), "--cache-dir", str(out / "simulate" / "_static"),
-                *[arg for m in models for arg in ("--checkpoint", str(runs(m) / f"seed-{seed}" / "best.pt"))]]
+                *[arg for m in models for arg in ("--checkpoint", str(runs(m) / f"seed-{seed}" / "best.pt"))],
+                *(["--controller", controller] if controller != "perfect" else [])]
 
     epochs = [] if r.planning_epochs is None else ["--epochs", str(r.planning_epochs)]
     planners = out / "planning_report" / "runs"
@@ -143,6 +146,9 @@ def commands(out: Path, budget: str, workers: int) -> dict[str, list[str]]:
                 trained_on[m], runs[m] = relabelled, retrained / "runs" / m
             dagger[f"simulate-dagger{n}-{seed}"] = simulate(seed, lambda m, trained=dict(runs): trained[m],
                                                             f"simulate_dagger{n}", r.planning_models)
+        # the last iteration's planners driven by nuPlan's controller instead of perfect tracking
+        dagger[f"simulate-lqr-{seed}"] = simulate(seed, lambda m, trained=dict(runs): trained[m], "simulate_lqr",
+                                                  r.planning_models, controller="lqr")
 
     converge = {} if not r.converge_epochs else {"compare-converge": [
         "tofg-model", "compare", "--shards", str(shards), "--out", str(out / "converge_report"), "--models", "all",
@@ -280,6 +286,11 @@ def write_results(out: Path, budget: str, results: Path) -> Path:
         lines += _table_iv(out, r, f"simulate_dagger{i}", f"### The same drives, planned after DAgger iteration {i}",
                            f"the planners trained again on the drives of iteration {i - 1}'s planners, relabelled the "
                            f"same way, beside that iteration's set (`dagger{i}_report`)")
+    last = "after one DAgger iteration" if r.dagger_iterations == 1 else f"after DAgger iteration {r.dagger_iterations}"
+    lines += _table_iv(out, r, "simulate_lqr", "### The same drives and planners, driven by nuPlan's controller",
+                       f"the planners {last}, the ego driven along each plan by nuPlan's closed-loop controller (an LQR "
+                       "tracker and a kinematic bicycle, `--controller lqr`) instead of placed on its poses; the "
+                       "correction checks the tracked drive 3 s ahead")
     lines += _table_iv(out, r, "simulate", "### The same drives, planned by the Table III checkpoints",
                        "the Table III checkpoints, trained on lane changes alone")
     picture = out / "simulate_planning" / f"seed-{r.seeds[0]}" / "simulate.png"
@@ -326,7 +337,7 @@ def _table_iv(out: Path, r: Reproduction, folder: str, title: str, planners: str
     """Table IV over the seeds' closed-loop runs in ``out / folder`` (``planners`` says whose
     checkpoints drove), beside the reference planners, and the paper's ordering beside the one found
     here."""
-    from tofg_model.simulation.report import across_seeds, correction_mode, summaries_by_model
+    from tofg_model.simulation.report import across_seeds, controller_text, correction_mode, summaries_by_model
 
     paths = [out / folder / f"seed-{seed}" / "simulate.json" for seed in r.seeds]
     if not all(path.exists() for path in paths):
@@ -337,8 +348,8 @@ def _table_iv(out: Path, r: Reproduction, folder: str, title: str, planners: str
     goal = "the scene's mission goal" if first["config"].get("goal") == "mission" else "the end of the drive"
     lines = [title, "", f"Planned by {planners}. "
              f"{ran} drives of {first['config']['duration_s']:g} s from the test logs (random anchors 20 s apart, "
-             f"drawn with seed {first['config']['seed']}), a replan every {first['config']['replan_s']:g} s, perfect "
-             f"tracking, agents replayed from the log, the auto-correction {correction_mode(first['config'])}, Table "
+             f"drawn with seed {first['config']['seed']}), a replan every {first['config']['replan_s']:g} s, "
+             f"{controller_text(first['config'])}, agents replayed from the log, the auto-correction {correction_mode(first['config'])}, Table "
              f"IV's goal {goal} (tofg_model/simulation/README.md); each model's checkpoints of every seed, the mean "
              "over the seeds of "
              "each seed's mean over the drives ± the spread over the seeds, and in brackets the spread over the drives "

@@ -31,7 +31,9 @@ def test_smoke_reproduction_runs_end_to_end_and_resumes(tmp_path):
     assert "### The same drives, planned by the Table III checkpoints" in planned
     assert "### The same drives, planned after one DAgger iteration" in planned
     assert "### The same drives, planned after DAgger iteration 2" in planned
-    assert planned.count("| M_prog2exp ratio |") == 4  # all four tables are there, not a placeholder
+    assert "### The same drives and planners, driven by nuPlan's controller" in planned
+    assert "nuPlan's LQR tracker and kinematic bicycle" in planned
+    assert planned.count("| M_prog2exp ratio |") == 5  # all five tables are there, not a placeholder
     assert (out / "planning_report" / "runs" / "tofg-gat" / "seed-0" / "best.pt").exists()
     relabelled = json.loads((out / "dagger" / "tofg-gat" / "seed-0" / "manifest.json").read_text())["shards"]
     assert sum(s["samples"] for s in relabelled if s["file"].startswith("dagger/")) > 0
