@@ -9,10 +9,11 @@ Perfect tracking puts the ego exactly on the plan's poses, sideways jumps includ
 can only move where it points: a plan's lateral jitter is smoothed out, and a plan that asks
 for more than the car can do is not met.
 
-Per simulation step the tracker
-- resamples the plan every ``discretization_s`` and fits, by regularised least squares, a speed
-  profile (an initial speed and accelerations, jerk penalised) and a curvature profile (an
-  initial curvature and curvature rates, their rate penalised) that reproduce its displacements;
+Once per plan (the devkit refits at every step, where its planner replans) the tracker resamples
+the plan every ``discretization_s`` and fits, by regularised least squares, a speed profile (an
+initial speed and accelerations, jerk penalised) and a curvature profile (an initial curvature and
+curvature rates, their rate penalised) that reproduce its displacements. Then per simulation step
+it
 - commands an acceleration that brings the speed to the profile's ``horizon_steps`` ahead (a
   one-step LQR on the speed, the acceleration held over the horizon), or, below
   ``stopping_speed_mps`` with the reference there too, a proportional stop;
