@@ -65,6 +65,8 @@ _LAYOUT: dict[str, Any] = {
                  "seconds": float},
     "best": {"val_loss": float, "epoch": int},
 }
+# fields checked the same way where present: added after checkpoints that lack them were written
+_OPTIONAL_LAYOUT: dict[str, Any] = {"progress": {"stale_epochs": int}}
 
 
 class CheckpointError(ValueError):
@@ -141,9 +143,7 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
         found = checkpoint.get("format") if isinstance(checkpoint, dict) else type(checkpoint).__name__
         raise CheckpointError(f"{path}: not a {FORMAT} checkpoint (format {found!r})")
     _check_layout(checkpoint, _LAYOUT, str(path), "")
-    stale = checkpoint["progress"].get("stale_epochs", 0)  # optional: checkpoints before the plateau schedule
-    if not isinstance(stale, int) or isinstance(stale, bool) or stale < 0:
-        raise CheckpointError(f"{path}: 'progress.stale_epochs' is {stale!r}, not an int >= 0")
+    _check_layout(checkpoint, _OPTIONAL_LAYOUT, str(path), "", required=False)
     _check_settings(checkpoint, path)
     for name, value in checkpoint["model"]["state"].items():
         if not isinstance(name, str) or not isinstance(value, torch.Tensor):
@@ -179,16 +179,19 @@ def _check_archive(path: Path) -> None:
                               f"{bad.file_size} bytes of a {size}-byte file (torch.save stores entries as they are)")
 
 
-def _check_layout(value: dict[str, Any], layout: dict[str, Any], path: str, prefix: str) -> None:
+def _check_layout(value: dict[str, Any], layout: dict[str, Any], path: str, prefix: str,
+                  required: bool = True) -> None:
     for key, kind in layout.items():
         where = f"{prefix}{key}"
         if key not in value:
+            if not required:
+                continue
             raise CheckpointError(f"{path}: no {where!r} in the checkpoint")
         field = value[key]
         if isinstance(kind, dict):
             if not isinstance(field, dict):
                 raise CheckpointError(f"{path}: {where!r} is a {type(field).__name__}, not a dict")
-            _check_layout(field, kind, path, f"{where}.")
+            _check_layout(field, kind, path, f"{where}.", required)
         elif kind is float:
             if not isinstance(field, (int, float)) or isinstance(field, bool):
                 raise CheckpointError(f"{path}: {where!r} is {field!r}, not a number")
