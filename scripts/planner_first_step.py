@@ -1,10 +1,10 @@
 """What planner checkpoints predict for the step the closed loop takes (the first 0.5 s), on a split
 of a shard set, beside the expert's target: the creep of egos standing at t0, the lateral and
-heading bias of moving ones (the mean first step minus the target's), and, on moving egos that keep their lane, a least-squares fit of the
-lateral displacement at 0.5 s and 1.5 s on the ego's offset from its lane segment's centre line
-and its heading to it (read from the ego's current TOFG node: the nearest of its segments). A
-small closed-loop bias adds up over a drive's 40 replans; results/cpu/DISCUSSION.md (Table IV)
-quotes this script's output.
+heading bias of moving ones (the mean first step minus the target's), and, on moving egos that
+keep their lane, a least-squares fit of the lateral displacement at 0.5 s and 1.5 s on the ego's
+offset from its lane segment's centre line and its heading to it (read from the ego's current TOFG
+node: the nearest of its segments). A small closed-loop bias adds up over a drive's 40 replans;
+results/cpu/DISCUSSION.md (Table IV) quotes this script's output.
 
     .venv/bin/python scripts/planner_first_step.py SHARDS --split test CHECKPOINT [CHECKPOINT ...]
 """

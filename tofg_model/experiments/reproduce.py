@@ -286,11 +286,13 @@ def write_results(out: Path, budget: str, results: Path) -> Path:
         lines += _table_iv(out, r, f"simulate_dagger{i}", f"### The same drives, planned after DAgger iteration {i}",
                            f"the planners trained again on the drives of iteration {i - 1}'s planners, relabelled the "
                            f"same way, beside that iteration's set (`dagger{i}_report`)")
+    from tofg_model.simulation.config import CorrectionConfig
+
     last = "after one DAgger iteration" if r.dagger_iterations == 1 else f"after DAgger iteration {r.dagger_iterations}"
     lines += _table_iv(out, r, "simulate_lqr", "### The same drives and planners, driven by nuPlan's controller",
-                       f"the planners {last}, the ego driven along each plan by nuPlan's closed-loop controller (an LQR "
-                       "tracker and a kinematic bicycle, `--controller lqr`) instead of placed on its poses; the "
-                       "correction checks the tracked drive 3 s ahead")
+                       f"the planners {last}, the ego driven along each plan by nuPlan's closed-loop controller (an "
+                       "LQR tracker and a kinematic bicycle, `--controller lqr`) instead of placed on its poses; the "
+                       f"correction checks the tracked drive {CorrectionConfig().tracked_lookahead_s:g} s ahead")
     lines += _table_iv(out, r, "simulate", "### The same drives, planned by the Table III checkpoints",
                        "the Table III checkpoints, trained on lane changes alone")
     picture = out / "simulate_planning" / f"seed-{r.seeds[0]}" / "simulate.png"
@@ -349,8 +351,8 @@ def _table_iv(out: Path, r: Reproduction, folder: str, title: str, planners: str
     lines = [title, "", f"Planned by {planners}. "
              f"{ran} drives of {first['config']['duration_s']:g} s from the test logs (random anchors 20 s apart, "
              f"drawn with seed {first['config']['seed']}), a replan every {first['config']['replan_s']:g} s, "
-             f"{controller_text(first['config'])}, agents replayed from the log, the auto-correction {correction_mode(first['config'])}, Table "
-             f"IV's goal {goal} (tofg_model/simulation/README.md); each model's checkpoints of every seed, the mean "
+             f"{controller_text(first['config'])}, agents replayed from the log, the auto-correction "
+             f"{correction_mode(first['config'])}, Table IV's goal {goal} (tofg_model/simulation/README.md); each model's checkpoints of every seed, the mean "
              "over the seeds of "
              "each seed's mean over the drives ± the spread over the seeds, and in brackets the spread over the drives "
              "(a reference planner's seed spread is 0: the same drives every seed). Per-seed tables, with the nuPlan "
