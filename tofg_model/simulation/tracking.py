@@ -147,13 +147,15 @@ def _propagate(state: VehicleState, accel_cmd: float, steering_rate_cmd: float, 
 
 
 def rest_distance_m(state: VehicleState, config: TrackerConfig) -> float:
-    """How much farther a stop from ``state`` rolls (the lags left out): the speed LQR's exponential
-    approach to the stopping speed, at the rate q b / (q b^2 + r) of ``_commands``, then the
-    proportional stop, whose exponential tail is ``speed / stopping_gain`` long."""
+    """How much farther a stop from ``state`` rolls: the speed LQR's approach to the stopping speed
+    (the command -k speed, k = q b / (q b^2 + r) of ``_commands``, through the acceleration's lag:
+    (speed + lagged acceleration x time constant) / k in all), then the proportional stop, whose
+    exponential tail is ``speed / stopping_gain`` long."""
     b = config.horizon_steps * config.discretization_s
     rate = config.q_speed * b / (config.q_speed * b * b + config.r_acceleration)
     speed, stopping = max(state.speed_mps, 0.0), config.stopping_speed_mps
-    return max(speed - stopping, 0.0) / rate + min(speed, stopping) / config.stopping_gain
+    ahead = speed + state.accel_mps2 * config.accel_time_constant_s  # the lag's braking still to come
+    return max(ahead - stopping, 0.0) / rate + min(speed, stopping) / config.stopping_gain
 
 
 def track(plan: Plan, state: VehicleState, elapsed_s: np.ndarray, config: TrackerConfig) -> list[VehicleState]:

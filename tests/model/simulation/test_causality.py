@@ -150,7 +150,7 @@ def test_the_default_correction_does_not_see_the_future_and_the_oracle_does(worl
     r = k // PROTOCOL.steps_per_replan
     if mode == "oracle" and controller == "perfect":  # it saw the hidden car and stopped short at step k
         assert changed.fraction[r] < 1 == base.fraction[r]
-    if mode == "oracle" and controller == "lqr":  # its 3 s look ahead sees more of the log: the car too
+    if mode == "oracle" and controller == "lqr":  # its 4 s look ahead sees more of the log: the car too
         assert changed.fraction[r] < base.fraction[r]
     assert CorrectionConfig().mode == "causal"
 

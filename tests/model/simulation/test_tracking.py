@@ -19,7 +19,7 @@ from tofg_model.simulation.plan import Plan
 from tofg_model.simulation.planners.constant_velocity import ConstantVelocityPlanner
 from tofg_model.simulation.planners.expert import ExpertPlanner
 from tofg_model.simulation.rollout import roll_out
-from tofg_model.simulation.tracking import VehicleState, fit_profiles, track as track_states
+from tofg_model.simulation.tracking import VehicleState, fit_profiles, rest_distance_m, track as track_states
 
 CONFIG = TrackerConfig()
 T = np.arange(13) * 0.5  # a model's plan: the ego's pose, then 12 poses 0.5 s apart
@@ -100,6 +100,19 @@ def test_a_stop_brakes_to_rest_and_never_reverses():
         speeds.append(state.speed_mps)
     assert np.all(np.diff(speeds) < 0) and speeds[-1] >= 0.0
     assert speeds[6] < CONFIG.stopping_speed_mps < speeds[5]  # from 10 m/s, below the stopping speed in 3.5 s
+
+
+@settings(max_examples=25, deadline=None)
+@given(speed_mps=st.floats(0.0, 15.0), elapsed_s=st.floats(0.5, 4.0))
+def test_where_a_stop_comes_to_rest_is_known_from_any_point_of_it(speed_mps, elapsed_s):
+    held = Plan(time_s=np.arange(13) * 0.5, x=np.zeros(13), y=np.zeros(13), yaw=np.zeros(13))
+    states = track_states(held, VehicleState(0.0, 0.0, 0.0, speed_mps), np.arange(1, 301) * 0.1, CONFIG)
+    rest_m = states[-1].x  # 30 s on: at rest
+    # known a little long, never short: the correction checks the ego stopped within 12 cm past its rest
+    assert 0.0 <= rest_distance_m(VehicleState(0.0, 0.0, 0.0, speed_mps), CONFIG) - rest_m < 0.12
+    # from any state on the way (the correction's last tracked pose), with the lagged braking it carries
+    mid = states[int(round(elapsed_s / 0.1)) - 1]
+    assert 0.0 <= mid.x + rest_distance_m(mid, CONFIG) - rest_m < 0.12
 
 
 def test_the_settings_are_checked():
