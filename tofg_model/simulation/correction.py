@@ -1,21 +1,21 @@
 """The auto-correction (paper IV.B: "to avoid collision or driving out of the road", undefined there).
 
 Defined here: before the ego moves along a plan to the next replan, the steps it would take are
-checked against the boxes it expects at those steps. ``CorrectionConfig.mode`` says which:
-"causal" (the default) takes the boxes of the current lidar frame and moves each on at its logged
-velocity (a constant-velocity extrapolation: what the ego knows now); "oracle" takes the logged
-boxes of the frames the steps span (the future, which no real planner has: a named option only, to
-compare with); "off" does not check. The steps are unsafe if at some step the ego's box overlaps an
-expected box (any category) that it does not overlap now and that is not behind it (its centre
-more than nuPlan's 150 degrees from the ego's heading: an agent running into the ego from behind is
-at fault, and braking cannot avoid it; anything else that would reach the ego is met standing,
-where nuPlan does not blame it), or a corner of the box lies ``drivable_tolerance_m`` or more outside the drivable area (nuPlan's
-compliance threshold) and farther than it lies now (so an ego already outside may still drive back). Unsafe steps are
-shortened along the plan: the ego covers the fraction ``a`` of the planned motion (the plan
-evaluated at ``a`` times the elapsed time), for each ``a`` of ``CorrectionConfig.fractions`` in
-turn, and the first safe one is taken; the last, 0, is a stop. A correction fires when the
-fraction taken is below 1, for the reason the full step was refused ("agent", "road" or both); a
-stop is counted apart. The expert, the log itself, is never corrected.
+checked against the boxes it expects at those steps. ``CorrectionConfig.mode`` says which: "causal"
+(the default) takes the boxes of the current lidar frame and moves each on at its logged velocity (a
+constant-velocity extrapolation: what the ego knows now); "oracle" takes the logged boxes of the
+frames the steps span (the future, which no real planner has: a named option only, to compare with);
+"off" does not check. The steps are unsafe if at some step the ego's box overlaps an expected box
+(any category) that it does not overlap now and that is not behind it (its centre more than nuPlan's
+150 degrees from the ego's heading: an agent running into the ego from behind is at fault, and
+braking cannot avoid it; anything else that would reach the ego is met standing, where nuPlan does
+not blame it), or a corner of the box lies ``drivable_tolerance_m`` or more outside the drivable
+area (nuPlan's compliance threshold) and farther than it lies now (so an ego already outside may
+still drive back). Unsafe steps are shortened along the plan: the ego covers the fraction ``a`` of
+the planned motion (the plan evaluated at ``a`` times the elapsed time), for each ``a`` of
+``CorrectionConfig.fractions`` in turn, and the first safe one is taken; the last, 0, is a stop. A
+correction fires when the fraction taken is below 1, for the reason the full step was refused
+("agent", "road" or both); a stop is counted apart. The expert, the log itself, is never corrected.
 """
 
 from __future__ import annotations
