@@ -7,7 +7,10 @@ What is compared: ``compare.json``'s rows and ``simulate.json``'s results and su
 rounded to 6 decimals, and ``compare.md`` / ``simulate.md``; wall times, latencies and the hardware
 line vary from run to run and machine to machine, so those keys are dropped and the digits of those
 table rows masked. Everything runs on one torch thread (``tests/model/conftest.py``) with fixed
-seeds, so it is deterministic.
+seeds, so it is deterministic on one machine; another CPU's float kernels round float32 differently
+(seen: a drive's poses moved by 1e-6 m between two x86 machines), so the JSON's numbers match within
+``RELATIVE_TOLERANCE`` and a table's printed numbers within one unit of their last digit, while
+every key, string, integer and the tables' words match exactly.
 
 To regenerate the golden files (only right in a commit that changes these numbers on purpose, and
 says why; a move or a refactor must pass with the files as they are)::
@@ -19,6 +22,7 @@ from __future__ import annotations
 
 import difflib
 import json
+import math
 import os
 import re
 from pathlib import Path
@@ -40,6 +44,9 @@ MODELS = ("tofg-gat", "lanegcn")
 # keys whose values are times or the machine's name: they differ between runs of the same code
 TIMINGS = {"train_s_per_epoch", "inference_ms_per_sample", "elapsed", "wall_s", "build_s", "inference_s",
            "hardware", "replan_latency_s", "simulated_s_per_wall_s"}
+# float32 on another CPU: far below any change of the code's numbers that matters, far above the noise
+RELATIVE_TOLERANCE = 1e-5
+NUMBER = re.compile(r"-?\d+(?:\.\d+)?(?:e[-+]?\d+)?")
 # table rows (by a part of their text) whose numbers are times
 TIMED_ROWS = ("training s / epoch", "inference ms / sample", "per replan", "simulated s per wall s")
 
@@ -109,6 +116,41 @@ def _stable_markdown(text: str, tmp: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _json_mismatch(golden: Any, now: Any, where: str = "") -> str | None:
+    """Where ``now`` differs from ``golden`` beyond float noise (None where it does not)."""
+    if isinstance(golden, float) or isinstance(now, float):
+        same = (isinstance(golden, (int, float)) and isinstance(now, (int, float))
+                and math.isclose(golden, now, rel_tol=RELATIVE_TOLERANCE, abs_tol=RELATIVE_TOLERANCE))
+        return None if same else f"{where}: {golden!r} -> {now!r}"
+    if isinstance(golden, dict) and isinstance(now, dict):
+        if golden.keys() != now.keys():
+            return f"{where}: keys {sorted(golden.keys() ^ now.keys())} added or lost"
+        return next((m for k in golden if (m := _json_mismatch(golden[k], now[k], f"{where}.{k}"))), None)
+    if isinstance(golden, list) and isinstance(now, list):
+        if len(golden) != len(now):
+            return f"{where}: {len(golden)} items -> {len(now)}"
+        return next((m for i, (g, n) in enumerate(zip(golden, now)) if (m := _json_mismatch(g, n, f"{where}[{i}]"))),
+                    None)
+    return None if golden == now else f"{where}: {golden!r} -> {now!r}"
+
+
+def _table_mismatch(golden: str, now: str) -> str | None:
+    """The first line where ``now``'s words differ from ``golden``'s, or a printed number by more than
+    one unit of its last digit (None where none does)."""
+    if len(golden.splitlines()) != len(now.splitlines()):
+        return "the number of lines differs"
+    for g_line, n_line in zip(golden.splitlines(), now.splitlines()):
+        g_numbers, n_numbers = NUMBER.findall(g_line), NUMBER.findall(n_line)
+        if NUMBER.sub("#", g_line) != NUMBER.sub("#", n_line) or len(g_numbers) != len(n_numbers):
+            return f"{g_line!r} -> {n_line!r}"
+        for g, n in zip(g_numbers, n_numbers):
+            decimals = len(g.partition(".")[2])  # a count (no decimals) must match exactly
+            unit = abs(float(g)) * RELATIVE_TOLERANCE if "e" in g else (10.0 ** -decimals if decimals else 0.0)
+            if abs(float(g) - float(n)) > unit * 1.001:
+                return f"{g_line!r} -> {n_line!r}"
+    return None
+
+
 def _check(name: str, text: str) -> None:
     path = GOLDEN / name
     if REGENERATE:
@@ -116,8 +158,12 @@ def _check(name: str, text: str) -> None:
         path.write_text(text, encoding="utf-8")
     assert path.is_file(), f"{path} missing: TOFG_REGENERATE_GOLDEN=1 writes it"
     golden = path.read_text(encoding="utf-8")
+    if name.endswith(".json"):
+        mismatch = _json_mismatch(json.loads(golden), json.loads(text))
+    else:
+        mismatch = _table_mismatch(golden, text)
     diff = "".join(list(difflib.unified_diff(golden.splitlines(True), text.splitlines(True), "golden", "now"))[:60])
-    assert text == golden, f"{name} differs from the golden file:\n{diff}"
+    assert mismatch is None, f"{name} differs from the golden file at {mismatch}:\n{diff}"
 
 
 def _json(value: Any) -> str:
@@ -136,3 +182,16 @@ def test_simulate_gives_the_golden_table(world, simulated) -> None:
     record = json.loads((simulated / "simulate.json").read_text(encoding="utf-8"))
     _check("simulate.json", _json(_stable({k: record[k] for k in ("planners", "results", "summary")}, tmp)))
     _check("simulate.md", _stable_markdown((simulated / "simulate.md").read_text(encoding="utf-8"), tmp))
+
+
+def test_the_golden_comparison_forgives_float_noise_and_nothing_more() -> None:
+    golden = {"x": [7.390302, 1.0], "n": 3, "label": "tofg-gat"}
+    assert _json_mismatch(golden, {"x": [7.390303, 1.0], "n": 3, "label": "tofg-gat"}) is None
+    assert _json_mismatch(golden, {"x": [7.3905, 1.0], "n": 3, "label": "tofg-gat"}) == ".x[0]: 7.390302 -> 7.3905"
+    assert _json_mismatch(golden, {"x": [7.390302, 1.0], "n": 4, "label": "tofg-gat"}) == ".n: 3 -> 4"
+    assert _json_mismatch(golden, {"x": [7.390302], "n": 3, "label": "tofg-gat"}) == ".x: 2 items -> 1"
+    table = "| score | 0.412 | 12 drives |\n"
+    assert _table_mismatch(table, "| score | 0.413 | 12 drives |\n") is None
+    assert _table_mismatch(table, "| score | 0.414 | 12 drives |\n") is not None
+    assert _table_mismatch(table, "| score | 0.412 | 13 drives |\n") is not None
+    assert _table_mismatch(table, "| Score | 0.412 | 12 drives |\n") is not None
