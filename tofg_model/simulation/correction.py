@@ -53,45 +53,57 @@ def follow(plan: Plan, world: ScenarioWorld, step: int, steps: int, config: Corr
     pose at 0 is the ego's), corrected if ``config.enabled``. Placed on the plan's poses (perfect
     tracking), or, given the bicycle's ``vehicle`` state, driven along it by the LQR tracker
     (tracking.py). Then a shortened step is the plan slowed to that fraction of its pace, a stop
-    is the plan held at its start, which the bicycle brakes to as it can, and each step is checked
-    with the stop that must still be possible after it: the step to the next replan, then the
-    plan held where it ends, tracked to ``config.tracked_lookahead_s`` ahead (within the drive).
-    Braking takes longer than a replan, so a step is safe only if the ego can still stop after it."""
+    is the plan held at its start, which the bicycle brakes to as it can, and a step is safe if,
+    tracked to ``config.tracked_lookahead_s`` ahead (within the drive), the ego can still stop after
+    it (the plan held where the step ends, checked to where that stop comes to rest) or carry on
+    with the plan. Braking takes longer than a replan, so the stop must be there; a stop can also
+    leave the ego in a crossing car's way, which carrying on would have cleared."""
     t = world.time_s
     checked = steps
     if vehicle is not None and config.enabled:
         checked = max(steps, min(int(round(config.tracked_lookahead_s / (t[1] - t[0]))), len(t) - 1 - step))
     elapsed = t[step + 1:step + checked + 1] - t[step]
 
-    def move(fraction: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, VehicleState | None]:
+    def drives(fraction: float) -> tuple[list[tuple[np.ndarray, np.ndarray, np.ndarray]], VehicleState | None]:
+        """The drives a step at ``fraction`` is checked along (each begins with the step) and the
+        state it ends in."""
         if vehicle is None:
-            return (*plan.pose_at(fraction * elapsed), None)
-        states = track(plan.slowed(fraction), vehicle, elapsed[:steps], tracker)
-        if checked > steps:  # then the stop the next replan must still have, checked where it comes to rest
-            end = states[-1]
-            states += track(plan.held_at(end.x, end.y, end.yaw), end, elapsed[steps:] - elapsed[steps - 1], tracker)
-            last, rest_m = states[-1], rest_distance_m(states[-1], tracker)
-            states[-1] = replace(last, x=last.x + rest_m * np.cos(last.yaw), y=last.y + rest_m * np.sin(last.yaw))
-        return (np.array([s.x for s in states]), np.array([s.y for s in states]), np.array([s.yaw for s in states]),
-                states[steps - 1])
+            return [plan.pose_at(fraction * elapsed)], None
+        slowed = plan.slowed(fraction)
+        carried_on = track(slowed, vehicle, elapsed, tracker)
+        end = carried_on[steps - 1]
+        if checked == steps:
+            return [_poses(carried_on)], end
+        # the stop the next replan must still have, checked to where it comes to rest
+        stop = carried_on[:steps] + track(plan.held_at(end.x, end.y, end.yaw), end,
+                                          elapsed[steps:] - elapsed[steps - 1], tracker)
+        last, rest_m = stop[-1], rest_distance_m(stop[-1], tracker)
+        stop[-1] = replace(last, x=last.x + rest_m * np.cos(last.yaw), y=last.y + rest_m * np.sin(last.yaw))
+        return [_poses(stop), _poses(carried_on)], end
 
-    def taken(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, state: VehicleState | None, fraction: float,
+    def taken(drive: tuple[np.ndarray, np.ndarray, np.ndarray], state: VehicleState | None, fraction: float,
               reason: str) -> Corrected:
+        x, y, yaw = drive
         return Corrected(x[:steps], y[:steps], yaw[:steps], fraction, reason, state)
 
     if not config.enabled:
-        return taken(*move(1.0), 1.0, "")
+        paths, state = drives(1.0)
+        return taken(paths[0], state, 1.0, "")
     checker = _Checker(world, step, checked, config.mode, *plan.pose_at(np.zeros(1)))
     reason = ""
     for fraction in config.fractions:
-        x, y, yaw, state = move(fraction)
+        paths, state = drives(fraction)
         if fraction == 0.0:
-            return taken(x, y, yaw, state, fraction, reason)
-        unsafe = checker.unsafe(x, y, yaw, config.drivable_tolerance_m)
-        if not unsafe:
-            return taken(x, y, yaw, state, fraction, reason)
-        reason = reason or unsafe
+            return taken(paths[0], state, fraction, reason)
+        unsafe = [checker.unsafe(*path, config.drivable_tolerance_m) for path in paths]
+        if not all(unsafe):  # the stop after the step is clear, or carrying on with the plan is
+            return taken(paths[0], state, fraction, reason)
+        reason = reason or "+".join(name for name in ("agent", "road") if any(name in why for why in unsafe))
     raise AssertionError("unreachable: the fractions end with a stop")
+
+
+def _poses(states: list[VehicleState]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    return np.array([s.x for s in states]), np.array([s.y for s in states]), np.array([s.yaw for s in states])
 
 
 def expected_boxes(world: ScenarioWorld, step: int, steps: int, mode: str) -> tuple[np.ndarray, ...]:

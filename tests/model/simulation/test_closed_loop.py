@@ -230,6 +230,36 @@ def test_a_car_coming_at_the_ego_is_met_standing_and_one_from_behind_is_not_brak
     assert np.all(rollout.fraction[rollout.replan_step <= step] == 1.0)
 
 
+def test_under_nuplans_controller_a_car_that_crosses_behind_the_ego_is_not_braked_into(city_scenes, city_scenarios):
+    # the crossing car reaches the ego's line 1.5 s after the ego has passed that point: braking
+    # for it from 10 m/s, which takes 10 m, would stop the ego in its way; carrying on clears it.
+    # The road is not checked here (the straight drive leaves this road within 4 s)
+    world = first_world(city_scenes, city_scenarios, "us-pa-pittsburgh-hazelwood", moving_m=20.0, within_s=8.0)
+    agents_only = CorrectionConfig(drivable_tolerance_m=1e6)
+    lqr, free = (replace(PROTOCOL, controller="lqr", correction=c) for c in (agents_only, NO_CORRECTION.correction))
+    k = int(round(2.0 / PROTOCOL.step_s))  # where the ego is 2 s in
+    alone = roll_out(world, CreepPlanner(10.0), lqr)
+    assert np.all(alone.fraction[alone.replan_step <= k + 15] == 1.0)
+    px, py, yaw = alone.ego.x[k], alone.ego.y[k], alone.ego.yaw[k]
+    log = world.log
+    t = (log.frame_timestamp_us - log.frame_timestamp_us[world.frames[k]]) / 1e6 - 1.5  # 0 as it crosses
+    side = 10.0 * t  # m from the ego's line, at 10 m/s across it
+    across = yaw + np.pi / 2
+    crossing = replace(world, log=with_vehicle(log, px + side * np.cos(across), py + side * np.sin(across),
+                                               float(across), 10.0 * np.cos(across), 10.0 * np.sin(across)))
+    car = len(crossing.log.track_token) - 1
+
+    def hits(rollout) -> bool:
+        collisions = nuplan_metrics(rollout.ego, crossing.agents, crossing.expert, crossing.lanes,
+                                    crossing.drivable.union).no_ego_at_fault_collisions
+        return car in collisions.track
+
+    assert not hits(roll_out(crossing, CreepPlanner(10.0), free))
+    corrected = roll_out(crossing, CreepPlanner(10.0), lqr)
+    assert not hits(corrected)
+    assert np.all(corrected.fraction[corrected.replan_step <= k + 15] == 1.0)
+
+
 def test_idm_follows_its_lane_and_stops_behind_a_parked_car_without_any_correction(city_scenes, city_scenarios):
     world = first_world(city_scenes, city_scenarios, "us-pa-pittsburgh-hazelwood", moving_m=20.0, within_s=8.0)
     e = world.expert
