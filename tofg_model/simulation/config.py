@@ -27,9 +27,9 @@ class CorrectionConfig:
     mode: str = "causal"
     fractions: tuple[float, ...] = (1.0, 0.75, 0.5, 0.25, 0.0)
     drivable_tolerance_m: float = 0.3  # nuPlan's drivable-area compliance threshold
-    # with the ego driven by nuPlan's controller, a step and the stop after it are checked along the
-    # tracked drive this far ahead: one replan (0.5 s), then the 3.5 s in which the tracker brakes
-    # from 10 m/s to below 0.2 m/s
+    # with the ego driven by nuPlan's controller, a step and then the stop after it, or the plan
+    # carried on, are checked along the tracked drive this far ahead: one replan (0.5 s), then the
+    # 3.5 s in which the tracker brakes from 10 m/s to below 0.2 m/s
     tracked_lookahead_s: float = 4.0
 
     @property
