@@ -292,8 +292,7 @@ def write_results(out: Path, budget: str, results: Path) -> Path:
     lines += _table_iv(out, r, "simulate_lqr", "### The same drives and planners, driven by nuPlan's controller",
                        f"the planners {last}, the ego driven along each plan by nuPlan's closed-loop controller (an "
                        "LQR tracker and a kinematic bicycle, `--controller lqr`) instead of placed on its poses; the "
-                       "correction takes a step only if the ego can still stop after it or carry on with the plan "
-                       f"(checked {CorrectionConfig().tracked_lookahead_s:g} s ahead)")
+                       f"correction checks the tracked drive {CorrectionConfig().tracked_lookahead_s:g} s ahead")
     lines += _table_iv(out, r, "simulate", "### The same drives, planned by the Table III checkpoints",
                        "the Table III checkpoints, trained on lane changes alone")
     picture = out / "simulate_planning" / f"seed-{r.seeds[0]}" / "simulate.png"

@@ -22,15 +22,15 @@ class CorrectionConfig:
     sees now; "oracle" against the logged boxes of the frames the step spans (the future: a safety
     filter no real planner has, kept to compare with); "off". ``fractions``: the shortened steps
     tried along the plan, longest first; the last, 0, is a stop. ``tracked_lookahead_s``: how far
-    ahead the tracked drive (a step, then a stop) is checked when nuPlan's controller drives the ego."""
+    ahead the tracked drive is checked when nuPlan's controller drives the ego."""
 
     mode: str = "causal"
     fractions: tuple[float, ...] = (1.0, 0.75, 0.5, 0.25, 0.0)
     drivable_tolerance_m: float = 0.3  # nuPlan's drivable-area compliance threshold
-    # with the ego driven by nuPlan's controller, a step and then the stop after it, or the plan
-    # carried on, are checked along the tracked drive this far ahead: one replan (0.5 s), then the
-    # 3.5 s in which the tracker brakes from 10 m/s to below 0.2 m/s
-    tracked_lookahead_s: float = 4.0
+    # with the ego driven by nuPlan's controller, a step is checked along the tracked drive this far
+    # ahead, its last pose moved on to where a stop from there would come to rest: a car does not
+    # stop within one replan (from 10 m/s the tracker brakes below 0.2 m/s in 3.5 s)
+    tracked_lookahead_s: float = 3.0
 
     @property
     def enabled(self) -> bool:

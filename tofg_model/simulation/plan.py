@@ -33,13 +33,9 @@ class Plan:
         if fraction == 1.0:
             return self
         if fraction == 0.0:
-            return self.held_at(self.x[0], self.y[0], self.yaw[0])
+            return Plan(time_s=self.time_s, x=np.full_like(self.x, self.x[0]), y=np.full_like(self.y, self.y[0]),
+                        yaw=np.full_like(self.yaw, self.yaw[0]))
         return Plan(time_s=self.time_s / fraction, x=self.x, y=self.y, yaw=self.yaw)
-
-    def held_at(self, x: float, y: float, yaw: float) -> Plan:
-        """A stop at (x, y, yaw) lasting as long as this plan: every pose there."""
-        return Plan(time_s=self.time_s, x=np.full_like(self.x, x), y=np.full_like(self.y, y),
-                    yaw=np.full_like(self.yaw, yaw))
 
     def pose_at(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """x, y, yaw at times ``t_s`` (held at the last pose past the plan's end)."""

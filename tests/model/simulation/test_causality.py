@@ -13,7 +13,7 @@ import pytest
 
 from tests.model.conftest import TINY_CONFIGS
 from tests.model.attention.test_attention import save_run
-from tests.model.simulation.test_closed_loop import PROTOCOL, first_world, with_vehicle
+from tests.model.simulation.test_closed_loop import PROTOCOL, first_world, with_stopped_vehicle
 from tofg_data.scenes.scene_log import SceneLog
 from tofg_model.models import MODELS
 from tofg_model.simulation.config import CorrectionConfig
@@ -125,7 +125,7 @@ def _appearing_car(world: ScenarioWorld, ego: EgoTrace, k: int) -> ScenarioWorld
     """``world`` with a parked car 8 m ahead of ``ego``'s rear axle at step k (its front bumper is
     4.05 m ahead: a 1.45 m gap), logged only after step k's frame: before, it stands 1 km away, out
     of every check's reach (it was hidden: a real planner cannot know it at step k)."""
-    log = with_vehicle(world.log, ego.x[k] + 8.0 * np.cos(ego.yaw[k]), ego.y[k] + 8.0 * np.sin(ego.yaw[k]),
+    log = with_stopped_vehicle(world.log, ego.x[k] + 8.0 * np.cos(ego.yaw[k]), ego.y[k] + 8.0 * np.sin(ego.yaw[k]),
                                ego.yaw[k])
     car = len(log.track_token) - 1
     rows = np.flatnonzero((log.box_track == car) & (np.arange(len(log.box_track)) < log.box_start[world.frames[k] + 1]))
@@ -150,7 +150,7 @@ def test_the_default_correction_does_not_see_the_future_and_the_oracle_does(worl
     r = k // PROTOCOL.steps_per_replan
     if mode == "oracle" and controller == "perfect":  # it saw the hidden car and stopped short at step k
         assert changed.fraction[r] < 1 == base.fraction[r]
-    if mode == "oracle" and controller == "lqr":  # its 4 s look ahead sees more of the log: the car too
+    if mode == "oracle" and controller == "lqr":  # its 3 s look ahead sees more of the log: the car too
         assert changed.fraction[r] < base.fraction[r]
     assert CorrectionConfig().mode == "causal"
 

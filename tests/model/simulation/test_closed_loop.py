@@ -122,36 +122,34 @@ def test_a_plan_that_leaves_the_road_is_corrected_and_counted(city_scenes, city_
     assert score["corrected"].drivable_area_compliance.max_distance_m < 0.3
 
 
-def with_vehicle(log: SceneLog, x: float | np.ndarray, y: float | np.ndarray, yaw: float, vx: float = 0.0,
-                 vy: float = 0.0) -> SceneLog:
-    """``log`` with one more track: a 5 x 2 m vehicle at (x, y) in every frame (a value, or one per
-    frame of the log) with velocity (vx, vy); parked by default."""
+def with_stopped_vehicle(log: SceneLog, x: float, y: float, yaw: float) -> SceneLog:
+    """``log`` with one more track: a parked 5 x 2 m vehicle at (x, y) in every frame."""
     frames = len(log.frame_timestamp_us)
     track = len(log.track_token)  # its token sorts last, so its index is the last
     counts = np.diff(log.box_start)
     insert_at = log.box_start[1:]  # the end of each frame's rows: the rows stay sorted by track
 
-    def column(values: np.ndarray, value: float | int | np.ndarray) -> np.ndarray:
-        return np.insert(values, insert_at, np.broadcast_to(value, frames).astype(values.dtype))
+    def column(values: np.ndarray, value: float | int) -> np.ndarray:
+        return np.insert(values, insert_at, np.full(frames, value, dtype=values.dtype))
 
     return replace(
         log, track_token=np.append(log.track_token, "f" * 32), track_category=np.append(log.track_category, "vehicle"),
         box_start=np.concatenate([[0], np.cumsum(counts + 1)]), box_track=column(log.box_track, track),
         box_x=column(log.box_x, x), box_y=column(log.box_y, y), box_yaw=column(log.box_yaw, yaw),
-        box_vx=column(log.box_vx, vx), box_vy=column(log.box_vy, vy), box_length=column(log.box_length, 5.0),
+        box_vx=column(log.box_vx, 0.0), box_vy=column(log.box_vy, 0.0), box_length=column(log.box_length, 5.0),
         box_width=column(log.box_width, 2.0))
 
 
 @pytest.mark.parametrize("controller", ["perfect", "lqr"])
 def test_a_vehicle_in_the_way_is_hit_without_the_correction_and_avoided_with_it(city_scenes, city_scenarios,
                                                                                 controller):
-    # with nuPlan's controller the ego needs 13 m to stop from its 9.8 m/s; a stop's slow tail
-    # (the tracker's proportional stop) used to roll it into the car after the 3 s look-ahead
+    # with nuPlan's controller a stop's slow tail (the tracker's proportional stop) rolled the ego
+    # into the car while the check ended where the tracked drive did
     world = first_world(city_scenes, city_scenarios, "us-pa-pittsburgh-hazelwood", moving_m=20.0, within_s=8.0)
     e = world.expert
     ahead = 25.0  # m straight ahead of the start, where constant velocity drives
-    blocked = replace(world, log=with_vehicle(world.log, e.x[0] + ahead * np.cos(e.yaw[0]),
-                                              e.y[0] + ahead * np.sin(e.yaw[0]), e.yaw[0]))
+    blocked = replace(world, log=with_stopped_vehicle(world.log, e.x[0] + ahead * np.cos(e.yaw[0]),
+                                                      e.y[0] + ahead * np.sin(e.yaw[0]), e.yaw[0]))
     parked = len(blocked.log.track_token) - 1
 
     def collisions(config: SimulationConfig):
@@ -166,98 +164,11 @@ def test_a_vehicle_in_the_way_is_hit_without_the_correction_and_avoided_with_it(
     assert without.category[0] == "vehicle" and without.score == 0.0 and hit.corrections == 0
     avoided, corrected = collisions(PROTOCOL)
     assert parked not in corrected.track
-    assert avoided.stops >= 1 and "agent" in set(avoided.reason)
+    # slowed or stopped for it, and standing before it at the end
+    assert avoided.corrections >= 1 and "agent" in set(avoided.reason) and avoided.ego.speed_mps[-1] < 0.05
     # the expert is the log: never corrected, so it drives into the parked car
     expert = roll_out(blocked, ExpertPlanner(), PROTOCOL)
     assert expert.corrections == 0 and table_iv_metrics(expert.ego, e, blocked.mission_goal[:2]).l2_max_m == 0.0
-
-
-class CreepPlanner:
-    """Creeps straight ahead at ``speed_mps`` whatever it sees: a planner that has not learned to stand."""
-
-    name = "creep"
-    corrected = True
-
-    def __init__(self, speed_mps: float) -> None:
-        self.speed_mps = speed_mps
-
-    def prepare(self, location: str) -> None:
-        pass
-
-    def plan(self, state: PlannerInput) -> tuple[Plan, PlanTiming]:
-        t = np.arange(1, 13) * 0.5
-        return plan_from_ego_frame(np.stack([self.speed_mps * t, np.zeros(12), np.zeros(12)], axis=1), 0.5,
-                                   *state.ego_pose), PlanTiming()
-
-
-def with_car_on_the_ego_line(world: ScenarioWorld, start_m: float, speed_mps: float) -> ScenarioWorld:
-    """``world`` with a car on the line of the ego's start heading, its centre ``start_m`` ahead of the
-    ego's rear axle at the drive's start (behind if negative), driving along that line at
-    ``speed_mps`` (towards the ego if negative: then it faces the ego)."""
-    e, log = world.expert, world.log
-    t = (log.frame_timestamp_us - log.frame_timestamp_us[world.frames[0]]) / 1e6
-    along = start_m + speed_mps * t
-    c, s = np.cos(e.yaw[0]), np.sin(e.yaw[0])
-    yaw = float(e.yaw[0] + (np.pi if speed_mps < 0 else 0.0))
-    return replace(world, log=with_vehicle(log, e.x[0] + along * c, e.y[0] + along * s, yaw, speed_mps * c,
-                                           speed_mps * s))
-
-
-def collision_with_last_track(rollout, world: ScenarioWorld) -> tuple[CollisionType, bool, int]:
-    """(type, at fault, step) of the ego's collision with the track added last."""
-    collisions = nuplan_metrics(rollout.ego, world.agents, world.expert, world.lanes,
-                                world.drivable.union).no_ego_at_fault_collisions
-    i = list(collisions.track).index(len(world.log.track_token) - 1)
-    return CollisionType(int(collisions.kind[i])), bool(collisions.at_fault[i]), int(collisions.step[i])
-
-
-def test_a_car_coming_at_the_ego_is_met_standing_and_one_from_behind_is_not_braked_for(city_scenes, city_scenarios):
-    world = first_world(city_scenes, city_scenarios, "us-pa-pittsburgh-hazelwood", moving_m=20.0, within_s=8.0)
-    # head on at 2 m/s from 14 m: its front meets the creeping ego's after about 3 s
-    oncoming = with_car_on_the_ego_line(world, 14.0, -2.0)
-    kind, at_fault, _ = collision_with_last_track(roll_out(oncoming, CreepPlanner(0.5), NO_CORRECTION), oncoming)
-    assert kind == CollisionType.ACTIVE_FRONT and at_fault  # moving into it, however slowly: the ego's fault
-    corrected = roll_out(oncoming, CreepPlanner(0.5), PROTOCOL)
-    kind, at_fault, _ = collision_with_last_track(corrected, oncoming)
-    # moving less could not avoid it, standing makes it the other's: the correction stops
-    assert kind == CollisionType.STOPPED_EGO and not at_fault
-    assert corrected.stops >= 1 and "agent" in set(corrected.reason)
-    # from 15 m behind at 4 m/s it runs into the ego's rear: braking would not help, so it is not braked for
-    following = with_car_on_the_ego_line(world, -15.0, 4.0)
-    rollout = roll_out(following, CreepPlanner(0.5), PROTOCOL)
-    kind, at_fault, step = collision_with_last_track(rollout, following)
-    assert kind == CollisionType.ACTIVE_REAR and not at_fault and step > 10
-    assert np.all(rollout.fraction[rollout.replan_step <= step] == 1.0)
-
-
-def test_under_nuplans_controller_a_car_that_crosses_behind_the_ego_is_not_braked_into(city_scenes, city_scenarios):
-    # the crossing car reaches the ego's line 1.5 s after the ego has passed that point: braking
-    # for it from 10 m/s, which takes 10 m, would stop the ego in its way; carrying on clears it.
-    # The road is not checked here (the straight drive leaves this road within 4 s)
-    world = first_world(city_scenes, city_scenarios, "us-pa-pittsburgh-hazelwood", moving_m=20.0, within_s=8.0)
-    agents_only = CorrectionConfig(drivable_tolerance_m=1e6)
-    lqr, free = (replace(PROTOCOL, controller="lqr", correction=c) for c in (agents_only, NO_CORRECTION.correction))
-    k = int(round(2.0 / PROTOCOL.step_s))  # where the ego is 2 s in
-    alone = roll_out(world, CreepPlanner(10.0), lqr)
-    assert np.all(alone.fraction[alone.replan_step <= k + 15] == 1.0)
-    px, py, yaw = alone.ego.x[k], alone.ego.y[k], alone.ego.yaw[k]
-    log = world.log
-    t = (log.frame_timestamp_us - log.frame_timestamp_us[world.frames[k]]) / 1e6 - 1.5  # 0 as it crosses
-    side = 10.0 * t  # m from the ego's line, at 10 m/s across it
-    across = yaw + np.pi / 2
-    crossing = replace(world, log=with_vehicle(log, px + side * np.cos(across), py + side * np.sin(across),
-                                               float(across), 10.0 * np.cos(across), 10.0 * np.sin(across)))
-    car = len(crossing.log.track_token) - 1
-
-    def hits(rollout) -> bool:
-        collisions = nuplan_metrics(rollout.ego, crossing.agents, crossing.expert, crossing.lanes,
-                                    crossing.drivable.union).no_ego_at_fault_collisions
-        return car in collisions.track
-
-    assert not hits(roll_out(crossing, CreepPlanner(10.0), free))
-    corrected = roll_out(crossing, CreepPlanner(10.0), lqr)
-    assert not hits(corrected)
-    assert np.all(corrected.fraction[corrected.replan_step <= k + 15] == 1.0)
 
 
 def test_idm_follows_its_lane_and_stops_behind_a_parked_car_without_any_correction(city_scenes, city_scenarios):
@@ -267,7 +178,7 @@ def test_idm_follows_its_lane_and_stops_behind_a_parked_car_without_any_correcti
     path = shapely.LineString(np.concatenate([shapely.get_coordinates(world.lanes.centerline[r]) for r in rows]))
     s0 = path.project(shapely.Point(e.x[0], e.y[0]))
     (px, py), (qx, qy) = shapely.get_coordinates(path.interpolate([s0 + 40.0, s0 + 41.0]))
-    blocked = replace(world, log=with_vehicle(world.log, px, py, float(np.arctan2(qy - py, qx - px))))
+    blocked = replace(world, log=with_stopped_vehicle(world.log, px, py, float(np.arctan2(qy - py, qx - px))))
     rollout = roll_out(blocked, IdmPlanner(), NO_CORRECTION)
     scores = nuplan_metrics(rollout.ego, blocked.agents, e, blocked.lanes, blocked.drivable.union)
     assert len(blocked.log.track_token) - 1 not in scores.no_ego_at_fault_collisions.track

@@ -58,12 +58,11 @@ class Collisions:
         }
 
 
-def relative_angle_rad(ego_x: np.ndarray, ego_y: np.ndarray, ego_yaw: np.ndarray, x: np.ndarray,
-                       y: np.ndarray) -> np.ndarray:
-    """Angle between the ego's heading and the direction from its rear axle (``ego_x``, ``ego_y``)
-    to (x, y), elementwise (idm/utils.get_agent_relative_angle)."""
-    dx, dy = x - ego_x, y - ego_y
-    cos = (np.cos(ego_yaw) * dx + np.sin(ego_yaw) * dy) / np.maximum(np.hypot(dx, dy), 1e-12)
+def relative_angle_rad(ego: EgoTrace, steps: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Angle between the ego's heading and the direction from its rear axle to (x, y) at ``steps``
+    (idm/utils.get_agent_relative_angle)."""
+    dx, dy = x - ego.x[steps], y - ego.y[steps]
+    cos = (np.cos(ego.yaw[steps]) * dx + np.sin(ego.yaw[steps]) * dy) / np.maximum(np.hypot(dx, dy), 1e-12)
     return np.arccos(np.clip(cos, -1.0, 1.0))
 
 
@@ -99,7 +98,7 @@ def no_ego_at_fault_collisions(ego: EgoTrace, agents: AgentTrace, ego_in_one_lan
     track_polygons = polygons(box_corners(agents.x[rows], agents.y[rows], agents.yaw[rows], agents.length[rows],
                                           agents.width[rows]))
     front_bumper = shapely.linestrings(corners[:, [0, 3]])
-    behind = relative_angle_rad(ego.x[steps], ego.y[steps], ego.yaw[steps], agents.x[rows], agents.y[rows]) > np.deg2rad(config.behind_angle_deg)
+    behind = relative_angle_rad(ego, steps, agents.x[rows], agents.y[rows]) > np.deg2rad(config.behind_angle_deg)
     # the devkit's precedence: stopped ego, stopped track, rear, front bumper, else lateral
     kind = np.select(
         [ego_speed <= config.ego_stopped_speed_mps,

@@ -50,7 +50,7 @@ def time_to_collision_within_bound(ego: EgoTrace, agents: AgentTrace, collisions
     if len(order):
         match = collisions.track[order][position] == agents.track
         collided = match & (collisions.step[order][position] <= steps)
-    angle = relative_angle_rad(ego.x[steps], ego.y[steps], ego.yaw[steps], agents.x, agents.y)
+    angle = relative_angle_rad(ego, steps, agents.x, agents.y)
     lateral_counts = ~ego_in_one_lane[steps] | ego_in_intersection[steps]
     counted = ~collided & (speed[steps] > config.ttc_ego_stopped_speed_mps) & (
         (angle < np.deg2rad(config.ahead_angle_deg))
