@@ -13,7 +13,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from tests.model.simulation.test_closed_loop import PROTOCOL, DriftPlanner, first_world
-from tofg_model.simulation.config import SimulationConfig, TrackerConfig
+from tofg_model.simulation.config import CorrectionConfig, SimulationConfig, TrackerConfig
 from tofg_model.simulation.nuplan_metrics import nuplan_metrics
 from tofg_model.simulation.plan import Plan
 from tofg_model.simulation.planners.constant_velocity import ConstantVelocityPlanner
@@ -148,15 +148,14 @@ def test_the_expert_replays_the_log_whatever_the_controller(city_scenes, city_sc
 
 def test_constant_velocity_driven_by_the_tracker_keeps_its_pace(city_scenes, city_scenarios):
     world = first_world(city_scenes, city_scenarios, "us-pa-pittsburgh-hazelwood", moving_m=20.0, within_s=8.0)
-    tracked, perfect = roll_out(world, ConstantVelocityPlanner(), LQR), roll_out(world, ConstantVelocityPlanner(), PROTOCOL)
-    # until a correction treats them differently, the two drives cover the same distance; their
-    # direction may differ: constant velocity extrapolates the logged velocity, the bicycle drives
-    # along its heading
-    first = min(np.flatnonzero(tracked.fraction < 1).tolist() + np.flatnonzero(perfect.fraction < 1).tolist() + [40])
-    upto = first * PROTOCOL.steps_per_replan + 1
-    assert upto > 10
+    # uncorrected (the correction checks the two differently: 0.5 s ahead, or the tracked drive 3 s
+    # ahead), the two drives cover the same distance; their direction may differ: constant
+    # velocity extrapolates the logged velocity, the bicycle drives along its heading
+    free = replace(PROTOCOL, correction=CorrectionConfig(mode="off"))
+    tracked = roll_out(world, ConstantVelocityPlanner(), replace(free, controller="lqr"))
+    perfect = roll_out(world, ConstantVelocityPlanner(), free)
 
     def travelled(ego):
-        return np.hypot(np.diff(ego.x[:upto]), np.diff(ego.y[:upto])).sum()
+        return np.hypot(np.diff(ego.x), np.diff(ego.y)).sum()
 
     assert travelled(tracked.ego) == pytest.approx(travelled(perfect.ego), rel=0.01)
