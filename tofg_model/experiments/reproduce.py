@@ -44,6 +44,7 @@ from pathlib import Path
 from tofg_data.atomic_files import json_text, write_text_atomic
 from tofg_data.output_folders import claim_folder, remove_owned_folder
 from tofg_data.shards.shard_set import ShardSet
+from tofg_model.simulation.config import CorrectionConfig
 from tofg_model.training.budget import BUDGETS
 
 # how long a stage told to stop (SIGTERM) may take to stop its workers before it is killed
@@ -286,8 +287,6 @@ def write_results(out: Path, budget: str, results: Path) -> Path:
         lines += _table_iv(out, r, f"simulate_dagger{i}", f"### The same drives, planned after DAgger iteration {i}",
                            f"the planners trained again on the drives of iteration {i - 1}'s planners, relabelled the "
                            f"same way, beside that iteration's set (`dagger{i}_report`)")
-    from tofg_model.simulation.config import CorrectionConfig
-
     last = "after one DAgger iteration" if r.dagger_iterations == 1 else f"after DAgger iteration {r.dagger_iterations}"
     lines += _table_iv(out, r, "simulate_lqr", "### The same drives and planners, driven by nuPlan's controller",
                        f"the planners {last}, the ego driven along each plan by nuPlan's closed-loop controller (an "
@@ -352,8 +351,8 @@ def _table_iv(out: Path, r: Reproduction, folder: str, title: str, planners: str
              f"{ran} drives of {first['config']['duration_s']:g} s from the test logs (random anchors 20 s apart, "
              f"drawn with seed {first['config']['seed']}), a replan every {first['config']['replan_s']:g} s, "
              f"{controller_text(first['config'])}, agents replayed from the log, the auto-correction "
-             f"{correction_mode(first['config'])}, Table IV's goal {goal} (tofg_model/simulation/README.md); each model's checkpoints of every seed, the mean "
-             "over the seeds of "
+             f"{correction_mode(first['config'])}, Table IV's goal {goal} (tofg_model/simulation/README.md); "
+             "each model's checkpoints of every seed, the mean over the seeds of "
              "each seed's mean over the drives ± the spread over the seeds, and in brackets the spread over the drives "
              "(a reference planner's seed spread is 0: the same drives every seed). Per-seed tables, with the nuPlan "
              f"metrics: `reproduce_out/<budget>/{folder}/seed-*/simulate.md`.", "", across_seeds(records), "",

@@ -106,8 +106,7 @@ def _commands(state: VehicleState, plan: Plan, profiles: _Profiles, elapsed_s: f
     reference_speed = float(np.interp(elapsed_s + n * dt, profiles.time_s, profiles.speed_mps))
     if reference_speed <= config.stopping_speed_mps and state.speed_mps <= config.stopping_speed_mps:
         return -config.stopping_gain * (state.speed_mps - reference_speed), 0.0
-    b = n * dt  # the acceleration held over the horizon: speed_N = speed_0 + b * acceleration
-    accel = -config.q_speed * b * (state.speed_mps - reference_speed) / (config.q_speed * b * b + config.r_acceleration)
+    accel = -_speed_gain(config) * (state.speed_mps - reference_speed)
     rx, ry, ryaw = (float(v[0]) for v in plan.pose_at(np.array([elapsed_s])))
     lateral = -(state.x - rx) * np.sin(ryaw) + (state.y - ry) * np.cos(ryaw)
     error = np.array([lateral, float(wrap_angle(np.array(state.yaw - ryaw))), state.steering_rad])
@@ -146,16 +145,22 @@ def _propagate(state: VehicleState, accel_cmd: float, steering_rate_cmd: float, 
         accel_mps2=accel)
 
 
+def _speed_gain(config: TrackerConfig) -> float:
+    """k of the speed LQR's command, acceleration = -k (speed - reference speed): the acceleration
+    held over the horizon (speed_N = speed_0 + b acceleration, b = horizon x step) that minimises
+    q (speed_N - reference)^2 + r acceleration^2, k = q b / (q b^2 + r)."""
+    b = config.horizon_steps * config.discretization_s
+    return config.q_speed * b / (config.q_speed * b * b + config.r_acceleration)
+
+
 def rest_distance_m(state: VehicleState, config: TrackerConfig) -> float:
     """How much farther a stop from ``state`` rolls: the speed LQR's approach to the stopping speed
-    (the command -k speed, k = q b / (q b^2 + r) of ``_commands``, through the acceleration's lag:
-    (speed + lagged acceleration x time constant) / k in all), then the proportional stop, whose
-    exponential tail is ``speed / stopping_gain`` long."""
-    b = config.horizon_steps * config.discretization_s
-    rate = config.q_speed * b / (config.q_speed * b * b + config.r_acceleration)
+    (the command -k speed of ``_speed_gain``, through the acceleration's lag: (speed + lagged
+    acceleration x time constant) / k in all), then the proportional stop, whose exponential tail
+    is ``speed / stopping_gain`` long."""
     speed, stopping = max(state.speed_mps, 0.0), config.stopping_speed_mps
     ahead = speed + state.accel_mps2 * config.accel_time_constant_s  # the lag's braking still to come
-    return max(ahead - stopping, 0.0) / rate + min(speed, stopping) / config.stopping_gain
+    return max(ahead - stopping, 0.0) / _speed_gain(config) + min(speed, stopping) / config.stopping_gain
 
 
 def track(plan: Plan, state: VehicleState, elapsed_s: np.ndarray, config: TrackerConfig) -> list[VehicleState]:
