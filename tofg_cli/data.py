@@ -265,16 +265,19 @@ def ingest(
 @app.command()
 def mine(
     scenes: Path = typer.Argument(..., help="Scenes folder written by tofg-data ingest."),
-    kind: str = typer.Option("lane-change", "--kind", help="lane-change (mined from geometry), random, or tag:<type>."),
+    kind: str = typer.Option("lane-change", "--kind", help="lane-change (mined from geometry), departure (the ego leaving a "
+                                                      "stop, mined from its speed), random, or tag:<type>."),
     out: Path = typer.Option(Path("scenarios.parquet"), "--out", help="Scenario table to write (Parquet)."),
     actors: str = typer.Option("ego", "--actors", help="lane-change: ego, or all (every tracked vehicle)."),
     anchor_offset_s: float = typer.Option(-1.0, "--anchor-offset-s", min=-60, max=60,
-                                          help="lane-change: anchor time relative to the crossing."),
+                                          help="lane-change, departure: the first anchor's time relative to the "
+                                               "crossing, or to the departure."),
     anchors_per_change: int = typer.Option(1, "--anchors-per-change", min=1, max=1000,
-                                           help="lane-change: anchors per change, going back from the first "
-                                                "by --anchor-spacing-s (the paper's data: see the README)."),
+                                           help="lane-change, departure: anchors per event, going back from the "
+                                                "first by --anchor-spacing-s (the paper's data: see the README); "
+                                                "of a departure, those while the ego still stands."),
     anchor_spacing_s: float = typer.Option(0.5, "--anchor-spacing-s", min=0.05, max=60,
-                                           help="lane-change: time between the anchors of one change."),
+                                           help="lane-change, departure: time between the anchors of one event."),
     spacing_s: float = typer.Option(1.0, "--spacing-s", min=0.05, max=LOG_MAX_S,
                                     help="random: minimum spacing of anchors in a log."),
     count: int | None = typer.Option(None, "--count", min=1, max=10**9,
@@ -289,6 +292,9 @@ def mine(
     neighbouring lanes), not read from tags: real nuPlan tags only 22 frames of mini as
     changing_lane. Prints counts per location and kind and, where changing_lane tags exist, how
     mined changes and tags agree.
+
+    Departures are the ego's stops (slower than 0.5 m/s for at least 1 s) and the frame it
+    drives off, from its logged speed: the moment a planner must learn to start again.
     """
     from tofg_data.mining.mine import MineConfig, write_scenarios
     from tofg_data.mining.mine import mine as run_mine

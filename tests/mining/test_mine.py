@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import math
+import sqlite3
+
 import numpy as np
 import polars as pl
 import pytest
@@ -53,7 +56,7 @@ def test_mined_ego_lane_changes_match_the_ground_truth(scenes, changes_world):
 def test_every_anchor_has_its_history_and_future_inside_the_log(scenes):
     tags = pl.concat([pl.read_parquet(p) for p in scenes.glob("tags/*/*/part-0.parquet")])
     common = tags.group_by("type").len().sort("len", descending=True)["type"][0]
-    for kind in ("lane-change", "random", f"tag:{common}"):
+    for kind in ("lane-change", "departure", "random", f"tag:{common}"):
         result = mine(scenes, MineConfig(kind=kind))
         assert result.scenarios.height > 0, kind
         for (log,), rows in result.scenarios.group_by("log"):
@@ -95,6 +98,42 @@ def test_several_anchors_per_lane_change_step_back_from_the_crossing(scenes):
     assert rows.height > 6 * changes
     with pytest.raises(ValueError, match="anchors-per-change"):
         MineConfig(anchors_per_change=0)
+
+
+def _logged_departures_us(db) -> list[int]:
+    """The ego's departures read straight from a log DB's ego_pose rows (~100 Hz): the first pose
+    at or above 0.5 m/s after at least 1 s below it."""
+    with sqlite3.connect(f"file:{db}?mode=ro", uri=True) as con:
+        rows = con.execute("SELECT timestamp, vx, vy FROM ego_pose ORDER BY timestamp").fetchall()
+    out, stop_from = [], None
+    for t, vx, vy in rows:
+        if math.hypot(vx, vy) < 0.5:
+            stop_from = t if stop_from is None else stop_from
+        else:
+            if stop_from is not None and t - stop_from >= 1_000_000:
+                out.append(t)
+            stop_from = None
+    return out
+
+
+def test_departures_match_the_logged_ego_speed_and_anchor_inside_their_stop(scenes, changes_world):
+    rows = mine(scenes, MineConfig(kind="departure", anchors_per_change=4)).scenarios
+    db = next((changes_world / LOGS_DIR).glob("*.db"))
+    truth = _logged_departures_us(db)
+    mined = np.unique(rows["end_us"].to_numpy())
+    # this world's ego stops twice and drives off; a lidar frame is 50 ms
+    assert len(truth) == 2 and len(mined) == 2
+    assert np.abs(mined - np.array(truth)).max() <= 50_000
+    frames = _frames(scenes, db.stem)
+    speed = dict(zip(frames["timestamp_us"], np.hypot(frames["vx"], frames["vy"])))
+    assert all(speed[t] < 0.5 for t in rows["anchor_timestamp_us"])  # the ego still stands
+    assert ((rows["anchor_timestamp_us"] >= rows["start_us"]) & (rows["anchor_timestamp_us"] < rows["end_us"])).all()
+    before_ms = ((rows["end_us"] - rows["anchor_timestamp_us"]) / 1000).to_numpy()
+    assert sorted(np.round(before_ms / 500).astype(int)) == [2, 2, 3, 3, 4, 4, 5, 5]  # 1, 1.5, 2, 2.5 s before
+    assert np.abs(before_ms - 500 * np.round(before_ms / 500)).max() <= 25
+    assert set(rows["kind"]) == {"departure"} and set(rows["actor"]) == {"ego"}
+    with pytest.raises(ValueError, match="departures only"):
+        MineConfig(kind="departure", actors="all")
 
 
 def test_bad_input_gives_clear_errors(tmp_path, scenes):

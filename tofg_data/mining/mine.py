@@ -1,4 +1,5 @@
-"""Scenario anchors from ingested scenes: geometric lane changes, random frames, tagged frames.
+"""Scenario anchors from ingested scenes: geometric lane changes, departures from a stop, random
+frames, tagged frames.
 
 Only logs with an ingest marker (complete logs) are read. Every anchor has the full history and
 future of docs/TOFG_SPEC.md §1 inside its log; anchors without are dropped and counted.
@@ -15,11 +16,13 @@ import numpy as np
 import polars as pl
 
 from tofg_data.atomic_files import atomic_output
+from tofg_data.mining.departures import DepartureConfig, detect_departures
 from tofg_data.mining.lane_changes import LaneChangeConfig, detect_lane_changes
 from tofg_data.scenes.scene_map import SceneMap
 from tofg_data.nuplan.vehicle import EGO_REAR_AXLE_TO_CENTER_M
 
-LANE_CHANGE, RANDOM, TAG_PREFIX = "lane-change", "random", "tag:"
+LANE_CHANGE, DEPARTURE, RANDOM, TAG_PREFIX = "lane-change", "departure", "random", "tag:"
+EVENT_KINDS = (LANE_CHANGE, DEPARTURE)  # kinds anchored on events, several anchors stepping back from each
 EGO = "ego"
 FRAME_TOLERANCE_US = 25_000  # history frames are the nearest lidar frame (docs/TOFG_SPEC.md §1)
 SCENARIO_COLUMNS = {
@@ -38,19 +41,24 @@ class MineConfig:
     actors: str = EGO  # "ego" or "all" (every tracked vehicle)
     history_s: float = 1.5
     future_s: float = 6.0
-    anchor_offset_s: float = -1.0  # lane-change anchor relative to the crossing: the future holds it
-    # lane changes: anchors per change, at anchor_offset_s, anchor_offset_s - anchor_spacing_s, ...
-    # (nuPlan's scenarios are per frame: several frames of one change are several scenarios)
+    # the first anchor relative to the event (a lane change's crossing, a departure): the future holds it
+    anchor_offset_s: float = -1.0
+    # anchors per event, at anchor_offset_s, anchor_offset_s - anchor_spacing_s, ... (nuPlan's
+    # scenarios are per frame: several frames of one change are several scenarios); of a
+    # departure, only those inside its stop (the ego still standing)
     anchors_per_change: int = 1
     anchor_spacing_s: float = 0.5
     spacing_s: float = 1.0  # random anchors: minimum spacing within a log
     count: int | None = None  # random anchors: how many in all (None: every spaced anchor)
     seed: int = 0
     lane_change: LaneChangeConfig = field(default_factory=LaneChangeConfig)
+    departure: DepartureConfig = field(default_factory=DepartureConfig)
 
     def __post_init__(self) -> None:
-        if self.kind not in (LANE_CHANGE, RANDOM) and not (self.kind.startswith(TAG_PREFIX) and len(self.kind) > 4):
-            raise ValueError(f"--kind must be lane-change, random or tag:<type>, got {self.kind!r}")
+        if self.kind not in (*EVENT_KINDS, RANDOM) and not (self.kind.startswith(TAG_PREFIX) and len(self.kind) > 4):
+            raise ValueError(f"--kind must be lane-change, departure, random or tag:<type>, got {self.kind!r}")
+        if self.kind == DEPARTURE and self.actors != EGO:
+            raise ValueError("--kind departure mines the ego's departures only (--actors ego)")
         if self.actors not in (EGO, "all"):
             raise ValueError(f"--actors must be ego or all, got {self.actors!r}")
         # the ranges of tofg-data mine's flags: an anchor time is counted in frames of a log, and
@@ -142,6 +150,30 @@ def _lane_change_scenarios(scenes: Path, log: str, location: str, m: SceneMap, c
     return out
 
 
+def _departure_scenarios(log: str, location: str, frames: pl.DataFrame,
+                         config: MineConfig) -> tuple[pl.DataFrame, np.ndarray]:
+    """The anchors of the ego's departures in ``frames`` (token, timestamp_us, vx, vy) that lie
+    inside their stop, with the event's times, and the mask of those with a full horizon."""
+    t = frames["timestamp_us"].to_numpy()
+    events = detect_departures(t, np.hypot(frames["vx"].to_numpy(), frames["vy"].to_numpy()), config.departure)
+    ev = pl.DataFrame({"actor": [EGO] * len(events), "start_us": [e.stop_us for e in events],
+                       "end_us": [e.departure_us for e in events]}, schema={"actor": pl.Utf8, "start_us": pl.Int64,
+                                                                            "end_us": pl.Int64})
+    ev = ev.join(pl.DataFrame({"offset_us": _offsets_us(config)}), how="cross")
+    anchors, keep = _anchor_rows(log, location, DEPARTURE, frames, ev["end_us"].to_numpy() + ev["offset_us"].to_numpy(),
+                                 config)
+    at = anchors["anchor_timestamp_us"].to_numpy()
+    standing = (at >= ev["start_us"].to_numpy()) & (at < ev["end_us"].to_numpy())
+    rows = pl.concat([anchors, ev.drop("offset_us")], how="horizontal")
+    return rows.filter(pl.Series(standing)), keep[standing]
+
+
+def _offsets_us(config: MineConfig) -> np.ndarray:
+    """The anchors' offsets from their event: anchor_offset_s, then back by anchor_spacing_s."""
+    return np.round((config.anchor_offset_s - config.anchor_spacing_s * np.arange(config.anchors_per_change))
+                    * 1e6).astype(np.int64)
+
+
 def _first_change_per_anchor(rows: pl.DataFrame, keep: np.ndarray) -> tuple[pl.DataFrame, np.ndarray]:
     """``rows`` with one row per (anchor frame, actor) among those kept (dropped rows stay, still
     counted as dropped): of several, the one whose crossing is the soonest at or after the anchor,
@@ -178,8 +210,9 @@ def mine(scenes: Path, config: MineConfig = MineConfig()) -> MineResult:
     dropped = 0
     agree_events = agree_hits = tag_runs = tag_hits = 0
     tag_types: set[str] = set()
+    columns = ["token", "timestamp_us"] + (["vx", "vy"] if config.kind == DEPARTURE else [])
     for log, location in complete_logs(scenes):
-        frames = _read(scenes, "frames", location, log, ["token", "timestamp_us"])
+        frames = _read(scenes, "frames", location, log, columns)
         if not frames.height:  # a log without lidar frames (ingest keeps it) has no anchor of any kind
             continue
         if config.kind == LANE_CHANGE:
@@ -188,9 +221,7 @@ def mine(scenes: Path, config: MineConfig = MineConfig()) -> MineResult:
             if not events:
                 continue
             ev = pl.DataFrame(events)
-            offsets_us = np.round((config.anchor_offset_s - config.anchor_spacing_s
-                                   * np.arange(config.anchors_per_change)) * 1e6).astype(np.int64)
-            ev = ev.join(pl.DataFrame({"offset_us": offsets_us}), how="cross")
+            ev = ev.join(pl.DataFrame({"offset_us": _offsets_us(config)}), how="cross")
             anchors, keep = _anchor_rows(log, location, LANE_CHANGE, frames,
                                          ev["crossing_us"].to_numpy() + ev["offset_us"].to_numpy(), config)
             rows = pl.concat([anchors, ev.drop("offset_us")], how="horizontal")
@@ -203,6 +234,8 @@ def mine(scenes: Path, config: MineConfig = MineConfig()) -> MineResult:
                 if len(tags):
                     a, b, c, d = _tag_agreement(ev, tags, frames["timestamp_us"].to_numpy())
                     agree_events, agree_hits, tag_runs, tag_hits = agree_events + a, agree_hits + b, tag_runs + c, tag_hits + d
+        elif config.kind == DEPARTURE:
+            rows, keep = _departure_scenarios(log, location, frames, config)
         else:
             t = frames["timestamp_us"].to_numpy()
             if config.kind == RANDOM:

@@ -5,9 +5,11 @@ Every sample falls in one group of each axis, read from its own tensors (ego fra
 - **lateral**: ``lane change`` (the scenario's kind, or, for other kinds, the target ending more
   than ``LATERAL_M`` to either side: a lane change or a turn) or ``keeps its lane``;
 - **motion at t0**: ``standing`` (ego speed below ``STANDING_MPS``) or ``moving``;
-- **future speed** of a moving ego: ``stops`` (its last future step is slower than
+- **future speed**: of a moving ego, ``stops`` (its last future step is slower than
   ``STANDING_MPS``), ``slows down`` / ``speeds up`` (the mean future speed below 0.8 or above 1.2
-  of the speed at t0) or ``steady``.
+  of the speed at t0) or ``steady``; of a standing ego, ``departs`` (its last future step is at
+  least ``STANDING_MPS``) or ``stays``. A planner that cannot tell the two apart never starts
+  from a stop in closed loop.
 """
 
 from __future__ import annotations
@@ -51,11 +53,12 @@ def sample_groups(target: np.ndarray, speed_mps: np.ndarray, kinds: list[str]) -
     future_speed = np.linalg.norm(steps, axis=-1) / FUTURE_STEP_S  # (B, steps)
     moving = speed_mps >= STANDING_MPS
     ratio = future_speed.mean(1) / np.maximum(speed_mps, 1e-6)
-    future = np.where(future_speed[:, -1] < STANDING_MPS, "stops",
+    ends_moving = future_speed[:, -1] >= STANDING_MPS
+    future = np.where(~ends_moving, "stops",
                       np.where(ratio < 0.8, "slows down", np.where(ratio > 1.2, "speeds up", "steady")))
     return {"lateral": np.where(lane_change, "lane change", "keeps its lane"),
             "motion at t0": np.where(moving, "moving", "standing"),
-            "future speed": np.where(moving, future, "(standing at t0)")}
+            "future speed": np.where(moving, future, np.where(ends_moving, "departs", "stays"))}
 
 
 def _predict(model: nn.Module, batch) -> torch.Tensor:

@@ -20,13 +20,16 @@ def test_groups_by_lateral_motion_and_future_speed():
         _straight([10.0] * 6 + [0.2] * 6),       # stops
         _straight([6.0] * 12),                   # slows down from 10 m/s
         _straight([14.0] * 12),                  # speeds up
-        _straight([0.0] * 12),                   # standing
+        _straight([0.0] * 12),                   # standing, stays
+        _straight([0.0] * 6 + [0.3, 0.45] * 3),  # standing, creeps below STANDING_MPS: stays
+        _straight([0.0] * 8 + [1.0, 2.0, 3.0, 4.0]),  # standing, departs
     ])
-    speeds = np.array([10.0, 10.0, 10.0, 10.0, 10.0, 0.1])
-    kinds = ["random"] * 5 + ["lane-change"]
+    speeds = np.array([10.0, 10.0, 10.0, 10.0, 10.0, 0.1, 0.0, 0.0])
+    kinds = ["random"] * 5 + ["lane-change"] + ["random"] * 2
     groups = sample_groups(targets, speeds, kinds)
     assert list(groups["lateral"]) == ["keeps its lane", "lane change", "keeps its lane", "keeps its lane",
-                                       "keeps its lane", "lane change"]  # the last by its scenario kind
-    assert list(groups["motion at t0"]) == ["moving"] * 5 + ["standing"]
+                                       "keeps its lane", "lane change",  # by its scenario kind
+                                       "keeps its lane", "keeps its lane"]
+    assert list(groups["motion at t0"]) == ["moving"] * 5 + ["standing"] * 3
     assert list(groups["future speed"]) == ["steady", "steady", "stops", "slows down", "speeds up",
-                                            "(standing at t0)"]
+                                            "stays", "stays", "departs"]
