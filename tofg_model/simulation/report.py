@@ -41,6 +41,9 @@ PICTURE_TRAVEL_M = 20.0
 SLOW_MPS = 0.5  # an ego slower than this at an at-fault collision was creeping, not driving into it
 ROUTE = (("M_prog2exp (higher)", "total, m", ("ego_progress_along_expert_route", "ego_progress_m")),
          ("", "ratio", ("ego_progress_along_expert_route", "score")))
+STANDING_MPS = 0.5  # an ego slower than this at the start stands (the breakdown's threshold)
+DRIVES_OFF_M = 5.0  # from a stop, an expert that ends farther than this from where it stood drove off
+START_GROUPS = ("moving", "standing, the expert drives off", "standing, the expert stays")
 
 
 @dataclass(frozen=True)
@@ -200,6 +203,23 @@ def markdown(record: dict) -> str:
               "| drives | " + " | ".join(losses) + " |", "|---|" + "---:|" * len(planners)]
     for key in next(iter(losses.values()), {}):
         lines.append(f"| {key} | " + " | ".join(str(counts[key]) for counts in losses.values()) + " |")
+    if all(start_group(r) for r in ok):
+        lines += ["", "## By how the drive starts", "",
+                  f"The ego at the start moving, or standing (below {STANDING_MPS:g} m/s) and the expert then "
+                  f"driving off (more than {DRIVES_OFF_M:g} m) or staying. Per planner: nuPlan score / progress "
+                  "along the expert route / auto-corrections, means over the group's drives. A planner that "
+                  "cannot leave a stop loses the drives in the middle row.", "",
+                  "| start | drives | " + " | ".join(p["label"] for p in planners) + " |",
+                  "|---|---:|" + "---:|" * len(planners)]
+        for group in START_GROUPS:
+            drives = [r for r in ok if start_group(r) == group]
+            cells = []
+            for p in planners:
+                runs = [run for r in drives for run in r["runs"] if run["planner"] == p["spec"]]
+                cells.append(" / ".join((_num(_mean([run["nuplan"]["score"] for run in runs]), 3),
+                                         _num(_mean([_leaf(run["nuplan"], ROUTE[1][2]) for run in runs]), 3),
+                                         _num(_mean([run["corrections"] for run in runs]), 1))))
+            lines.append(f"| {group} | {len(drives)} | " + " | ".join(cells) + " |")
     lines += ["", "## Speed", "", "| planner | TOFG / inputs rebuild, s (p50) | inference, s (p50) | "
               "replan, s (mean / p95) | simulated s per wall s |", "|---|---:|---:|---:|---:|"]
     for label, s in summary(record).items():
@@ -232,6 +252,19 @@ def score_losses(runs: list[dict]) -> dict[str, int]:
             "against the driving direction": sum(below(run, "driving_direction_compliance") for run in runs),
             "not making progress": sum(below(run, "ego_is_making_progress") for run in runs),
             "stopped by the auto-correction": sum(run["stops"] > 0 for run in runs)}
+
+
+def start_group(scenario: dict) -> str | None:
+    """Which of ``START_GROUPS`` a scenario's drive is in: the logged ego's speed at the start
+    (every run starts from it) and how far the expert ends from where it started; None for a
+    record without the driven states."""
+    runs, expert = scenario.get("runs") or [{}], scenario.get("expert")
+    speeds = runs[0].get("ego", {}).get("speed_mps")
+    if not speeds or not expert:
+        return None
+    if speeds[0] >= STANDING_MPS:
+        return START_GROUPS[0]
+    return START_GROUPS[1] if _travel_m(expert) > DRIVES_OFF_M else START_GROUPS[2]
 
 
 def _travel_m(expert: dict) -> float:

@@ -86,3 +86,25 @@ def test_simulate_md_has_the_table_of_where_the_score_is_lost():
     assert "| drives | idm | tofg-gat (run) |" in lines and "| drives run | 2 | 2 |" in lines
     # the hand-made scores are M_L2 / 10: idm's 0.1 and 0.3, the model's 0.2 and 0.4, all below 1
     assert "| score below 1 (any metric) | 2 | 2 |" in lines
+
+
+def test_simulate_md_groups_the_drives_by_how_they_start():
+    record = _record((2.0, 4.0))
+    # drive 0 starts moving; drive 1 standing, and the expert ends 6 m on: it drives off
+    for i, (speed, end_x) in enumerate(((3.0, 40.0), (0.2, 6.0))):
+        record["results"][i]["expert"] = {"x": [0.0, end_x], "y": [0.0, 0.0], "yaw": [0.0, 0.0]}
+        for run in record["results"][i]["runs"]:
+            run["ego"] = {"speed_mps": [speed, speed]}
+    lines = markdown(record).splitlines()
+    at = lines.index("## By how the drive starts")
+    table = lines[at + 4:at + 9]
+    assert table[0] == "| start | drives | idm | tofg-gat (run) |"
+    # score / progress / corrections: idm's scores are its M_L2 / 10 (0.1, 0.3), the model's 0.2 and 0.4
+    assert table[2:] == ["| moving | 1 | 0.100 / 1.000 / 1.0 | 0.200 / 1.000 / 2.0 |",
+                         "| standing, the expert drives off | 1 | 0.300 / 1.000 / 1.0 | 0.400 / 1.000 / 2.0 |",
+                         "| standing, the expert stays | 0 | n/a / n/a / n/a | n/a / n/a / n/a |"]
+    # an expert that ends 5 m or less from where it stood stays
+    record["results"][1]["expert"]["x"] = [0.0, 5.0]
+    assert "| standing, the expert stays | 1 | 0.300 / 1.000 / 1.0 | 0.400 / 1.000 / 2.0 |" in markdown(record)
+    # a record without the driven states has no such table
+    assert "## By how the drive starts" not in markdown(_record((2.0, 4.0)))
