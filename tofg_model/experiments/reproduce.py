@@ -3,8 +3,9 @@ one command: synth -> ingest -> mine lane changes -> split 70/15/15 by log -> bu
 compare every model and the reference predictors over several seeds -> closed loop (Table IV):
 random 20 s drives of the test logs (``mine`` random anchors 20 s apart, ``split`` keeping each
 log's split), every seed's checkpoints and the reference planners -> the planners trained for the
-closed loop (lane changes, random anchors 6 s apart and a perturbed copy of every training row:
-``tofg-data perturb``; the same logs in the same splits), compared and driven on the same drives ->
+closed loop (lane changes, random anchors 6 s apart, the anchors before each departure from a stop
+(``mine --kind departure``) and a perturbed copy of every training row: ``tofg-data perturb``; the
+same logs in the same splits), compared and driven on the same drives ->
 DAgger iterations of each planner (``tofg-model dagger``: its own drives of the training logs,
 relabelled by the expert, beside the set it was trained on; trained again and driven on the same
 drives; the second iteration drives the first one's planner) -> the last iteration's planners on
@@ -79,6 +80,9 @@ class Reproduction:
     planning_models: tuple[str, ...] = SIMULATED_MODELS
     planning_epochs: int | None = None
     planning_spacing_s: float = 6.0  # random anchors of the planning table
+    # departures from a stop in the planning table (``mine --kind departure``): anchors per departure,
+    # 0.5 s apart from 0.5 s before it back, while the ego stands (0: none; random anchors hold few)
+    planning_departure_anchors: int = 6
     dagger_drives: int = 150  # training drives of each planner relabelled for each DAgger iteration
     dagger_iterations: int = 2  # each on the set of the one before, driven by its planner
     # Table III again with the `converge` budget (until validation stops improving), the last stage:
@@ -100,7 +104,8 @@ REPRODUCTIONS: dict[str, Reproduction] = {
                         converge_epochs=BUDGETS["converge"].epochs),
     # six logs: a split by log needs a few per split, and a few minutes of driving hold few lane changes
     "smoke": Reproduction(logs=6, duration_s=120, preset="fast", seeds=(0,), anchors_per_change=6,
-                          planning_models=("tofg-gat",), planning_spacing_s=30.0, dagger_drives=2, converge_epochs=2),
+                          planning_models=("tofg-gat",), planning_spacing_s=30.0, dagger_drives=2, converge_epochs=2,
+                          planning_departure_anchors=0),  # two minutes a log may hold no stop to leave
 }
 
 
@@ -110,6 +115,8 @@ def commands(out: Path, budget: str, workers: int) -> dict[str, list[str]]:
     nuplan, scenes, scenarios = out / "nuplan", out / "scenes", out / "lane_changes.parquet"
     shards, report = out / "shards", out / "report"
     planning_random, planning = out / "planning_random.parquet", out / "planning.parquet"
+    departures = out / "departures.parquet"
+    planning_tables = [str(scenarios), str(planning_random)] + ([str(departures)] if r.planning_departure_anchors else [])
     seeds = ",".join(map(str, r.seeds))
     w = str(workers)
 
@@ -178,7 +185,12 @@ def commands(out: Path, budget: str, workers: int) -> dict[str, list[str]]:
         "mine-planning": ["tofg-data", "mine", str(scenes), "--kind", "random", "--spacing-s",
                           f"{r.planning_spacing_s:g}", "--seed", "1", "--out", str(planning_random)],
         "split-planning": ["tofg-data", "split", str(planning_random), "--previous", str(scenarios), "--seed", "0"],
-        "perturb": ["tofg-data", "perturb", str(scenarios), str(planning_random), "--out", str(planning), "--seed", "0"],
+        **({"mine-departures": ["tofg-data", "mine", str(scenes), "--kind", "departure", "--anchor-offset-s", "-0.5",
+                                "--anchors-per-change", str(r.planning_departure_anchors), "--anchor-spacing-s", "0.5",
+                                "--out", str(departures)],
+            "split-departures": ["tofg-data", "split", str(departures), "--previous", str(scenarios), "--seed", "0"]}
+           if r.planning_departure_anchors else {}),
+        "perturb": ["tofg-data", "perturb", *planning_tables, "--out", str(planning), "--seed", "0"],
         "build-planning": ["tofg-data", "build", str(scenes), str(planning), "--out", str(out / "planning_shards"),
                            "--preset", r.preset, "--workers", w],
         "compare-planning": ["tofg-model", "compare", "--shards", str(out / "planning_shards"), "--out",
@@ -277,7 +289,9 @@ def write_results(out: Path, budget: str, results: Path) -> Path:
     lines += _against_the_paper({row["model"]: row for row in compared["rows"]}, compared["table_i"])
     lines += _table_iv(out, r, "simulate_planning", "## Table IV: closed-loop planning (`tofg-model simulate`)",
                        f"the planners trained for the closed loop ({', '.join(r.planning_models)}; `planning_report`: "
-                       f"lane changes, random anchors every {r.planning_spacing_s:g} s and a perturbed copy of every "
+                       f"lane changes, random anchors every {r.planning_spacing_s:g} s" + (
+                           f", {r.planning_departure_anchors} anchors before each departure from a stop"
+                           if r.planning_departure_anchors else "") + " and a perturbed copy of every "
                        "training row, `tofg-data perturb`" + (f"; {r.planning_epochs} epoch(s)" if r.planning_epochs
                                                                else "") + ")")
     lines += _table_iv(out, r, "simulate_dagger", "### The same drives, planned after one DAgger iteration",

@@ -52,3 +52,23 @@ def test_smoke_reproduction_runs_end_to_end_and_resumes(tmp_path):
     again = CliRunner().invoke(app, args)
     assert again.exit_code == 0, again.output
     assert all(f"== {stage}: done before" in again.output for stage in stage_names("smoke"))
+
+
+def test_the_cpu_planners_learn_from_departures_and_the_smoke_world_skips_them():
+    from pathlib import Path
+
+    from tofg_model.experiments.reproduce import commands
+
+    cpu = commands(Path("o"), "cpu", 2)
+    assert cpu["mine-departures"] == ["tofg-data", "mine", "o/scenes", "--kind", "departure", "--anchor-offset-s", "-0.5",
+                                      "--anchors-per-change", "6", "--anchor-spacing-s", "0.5",
+                                      "--out", "o/departures.parquet"]
+    assert cpu["split-departures"][2:] == ["o/departures.parquet", "--previous", "o/lane_changes.parquet",
+                                           "--seed", "0"]
+    assert cpu["perturb"][2:5] == ["o/lane_changes.parquet", "o/planning_random.parquet", "o/departures.parquet"]
+    names = stage_names("cpu")
+    assert names.index("split-planning") < names.index("mine-departures") < names.index("split-departures") \
+        < names.index("perturb")
+    # two minutes a log may hold no stop to leave, and split refuses an empty table
+    assert "mine-departures" not in stage_names("smoke")
+    assert "o/departures.parquet" not in commands(Path("o"), "smoke", 1)["perturb"]
