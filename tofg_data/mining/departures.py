@@ -19,8 +19,8 @@ import numpy as np
 
 @dataclass(frozen=True)
 class DepartureConfig:
-    """What counts as a stop and its end; 0.5 m/s is the threshold the model's breakdown uses for
-    a standing ego (``tofg_model/experiments/breakdown.py``)."""
+    """What counts as a stop and its end. ``standing_mps`` is also where ``tofg-model breakdown``
+    and ``simulate.md`` call an ego standing, so that their groups mean these stops."""
 
     standing_mps: float = 0.5
     min_standing_s: float = 1.0

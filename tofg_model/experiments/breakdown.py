@@ -22,6 +22,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from tofg_data.mining.departures import DepartureConfig
 from tofg_data.shards.shard_set import ShardSet
 from tofg_data.tofg.factorised import materialiser
 from tofg_data.tofg.sample import decode_provenance
@@ -30,7 +31,7 @@ from tofg_model.metrics import most_confident, trajectory_errors
 from tofg_model.models.kinematic import FUTURE_STEP_S, ego_state
 
 LATERAL_M = 2.0
-STANDING_MPS = 0.5
+STANDING_MPS = DepartureConfig().standing_mps  # a stop's speed, as tofg-data mine --kind departure finds them
 AXES = ("lateral", "motion at t0", "future speed")
 
 

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from tofg_data.atomic_files import json_text, write_text_atomic
+from tofg_data.mining.departures import DepartureConfig
 from tofg_model.simulation.maps import MapStore
 from tofg_model.simulation.picture import draw_scenario
 
@@ -41,7 +42,7 @@ PICTURE_TRAVEL_M = 20.0
 SLOW_MPS = 0.5  # an ego slower than this at an at-fault collision was creeping, not driving into it
 ROUTE = (("M_prog2exp (higher)", "total, m", ("ego_progress_along_expert_route", "ego_progress_m")),
          ("", "ratio", ("ego_progress_along_expert_route", "score")))
-STANDING_MPS = 0.5  # an ego slower than this at the start stands (the breakdown's threshold)
+STANDING_MPS = DepartureConfig().standing_mps  # an ego slower than this at the start stands, as at a mined stop
 DRIVES_OFF_M = 5.0  # from a stop, an expert that ends farther than this from where it stood drove off
 START_GROUPS = ("moving", "standing, the expert drives off", "standing, the expert stays")
 
@@ -203,7 +204,8 @@ def markdown(record: dict) -> str:
               "| drives | " + " | ".join(losses) + " |", "|---|" + "---:|" * len(planners)]
     for key in next(iter(losses.values()), {}):
         lines.append(f"| {key} | " + " | ".join(str(counts[key]) for counts in losses.values()) + " |")
-    if all(start_group(r) for r in ok):
+    groups = [start_group(r) for r in ok]
+    if all(groups):
         lines += ["", "## By how the drive starts", "",
                   f"The ego at the start moving, or standing (below {STANDING_MPS:g} m/s) and the expert then "
                   f"driving off (more than {DRIVES_OFF_M:g} m) or staying. Per planner: nuPlan score / progress "
@@ -212,7 +214,7 @@ def markdown(record: dict) -> str:
                   "| start | drives | " + " | ".join(p["label"] for p in planners) + " |",
                   "|---|---:|" + "---:|" * len(planners)]
         for group in START_GROUPS:
-            drives = [r for r in ok if start_group(r) == group]
+            drives = [r for r, g in zip(ok, groups) if g == group]
             cells = []
             for p in planners:
                 runs = [run for r in drives for run in r["runs"] if run["planner"] == p["spec"]]
