@@ -28,7 +28,8 @@ What each budget reproduces (``REPRODUCTIONS``):
 - ``cpu``: 3 hours of driving, 13 anchors per change 0.45 s apart (the crossing back to 5.4 s
   before it; ~2,500 scenarios, ~1,600 for training) at the ``fast`` preset and the ``cpu``
   training budget, three seeds: finishes on a 2-core machine in the time RESULTS.md reports.
-- ``smoke``: 12 minutes of driving, one short epoch: checks that the pipeline runs (minutes).
+- ``smoke``: 12 minutes of driving, one short epoch, two 10 s closed-loop drives and one DAgger
+  iteration: checks that the pipeline runs and writes every table (minutes).
 """
 
 from __future__ import annotations
@@ -83,6 +84,8 @@ class Reproduction:
     # departures from a stop in the planning table (``mine --kind departure``): anchors per departure,
     # 0.5 s apart from 0.5 s before it back, while the ego stands (0: none; random anchors hold few)
     planning_departure_anchors: int = 6
+    simulate_drives: int = 50  # Table IV's test drives (the paper's 50) and their length
+    simulate_duration_s: float = 20.0
     dagger_drives: int = 150  # training drives of each planner relabelled for each DAgger iteration
     dagger_iterations: int = 2  # each on the set of the one before, driven by its planner
     # Table III again with the `converge` budget (until validation stops improving), the last stage:
@@ -104,8 +107,11 @@ REPRODUCTIONS: dict[str, Reproduction] = {
                         converge_epochs=BUDGETS["converge"].epochs),
     # six logs: a split by log needs a few per split, and a few minutes of driving hold few lane changes
     "smoke": Reproduction(logs=6, duration_s=120, preset="fast", seeds=(0,), anchors_per_change=6,
-                          planning_models=("tofg-gat",), planning_spacing_s=30.0, dagger_drives=2, converge_epochs=2,
-                          planning_departure_anchors=0),  # two minutes a log may hold no stop to leave
+                          planning_models=("tofg-gat",), planning_spacing_s=30.0, dagger_drives=2, converge_epochs=1,
+                          # two minutes a log may hold no stop to leave; two short drives and one DAgger
+                          # iteration show that each table is made (the second's wiring: test_reproduce.py)
+                          planning_departure_anchors=0, simulate_drives=2, simulate_duration_s=10.0,
+                          dagger_iterations=1),
 }
 
 
@@ -124,7 +130,8 @@ def commands(out: Path, budget: str, workers: int) -> dict[str, list[str]]:
                  controller: str = "perfect") -> list[str]:
         """``runs(model)``: the folder of the model's ``seed-<k>`` runs."""
         return ["tofg-model", "simulate", "--scenes", str(scenes), "--scenarios", str(out / "random.parquet"),
-                "--split", "test", "--num", "50", "--workers", w, "--planners", "expert,constant-velocity,idm",
+                "--split", "test", "--num", str(r.simulate_drives),
+                "--duration-s", f"{r.simulate_duration_s:g}", "--workers", w, "--planners", "expert,constant-velocity,idm",
                 "--out", str(out / folder / f"seed-{seed}"), "--cache-dir", str(out / "simulate" / "_static"),
                 *[arg for m in models for arg in ("--checkpoint", str(runs(m) / f"seed-{seed}" / "best.pt"))],
                 *(["--controller", controller] if controller != "perfect" else [])]
