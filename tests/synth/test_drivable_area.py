@@ -15,7 +15,7 @@ from tofg_data.nuplan.locations import LOCATIONS
 from tofg_data.nuplan.log_db import LogDB
 from tofg_data.nuplan.map_reader import read_map
 from tofg_data.nuplan.vehicle import EGO_LENGTH_M, EGO_REAR_AXLE_TO_CENTER_M, EGO_WIDTH_M
-from tofg_data.synth.generate import LOGS_DIR, MAPS_DIR, SynthConfig, generate
+from tofg_data.synth.generate import LOGS_DIR, MAPS_DIR
 
 # A shared edge between a lane and its road segment comes back from the lon/lat round trip a few
 # nanometres apart, which leaves micrometre-square slivers (at most ~5e-6 m2 seen); a real gap
@@ -23,18 +23,6 @@ from tofg_data.synth.generate import LOGS_DIR, MAPS_DIR, SynthConfig, generate
 AREA_OUTSIDE_TOLERANCE_M2 = 1e-3
 # drivable_area_compliance.py: max_violation_threshold (docs/NUPLAN_FORMAT.md §5)
 COMPLIANCE_DISTANCE_M = 0.3
-ALL_CITIES = SynthConfig(logs=len(LOCATIONS), duration_s=30, seed=11,
-                         locations=tuple(loc.map_name for loc in LOCATIONS))
-
-
-@pytest.fixture(scope="module")
-def all_cities(tmp_path_factory):
-    """One short log in each of the four cities (locations go round robin over the logs)."""
-    root = tmp_path_factory.mktemp("all_cities")
-    generate(root, ALL_CITIES)
-    return root
-
-
 def _ego_corners(x: np.ndarray, y: np.ndarray, yaw: np.ndarray) -> np.ndarray:
     """(4 N, 2) corners of the ego box at rear-axle poses (x, y, yaw)."""
     c, s = np.cos(yaw), np.sin(yaw)
@@ -47,8 +35,8 @@ def _ego_corners(x: np.ndarray, y: np.ndarray, yaw: np.ndarray) -> np.ndarray:
 
 
 @pytest.mark.parametrize("map_name", [loc.map_name for loc in LOCATIONS])
-def test_every_lane_and_connector_lies_in_the_drivable_area(all_cities, map_name):
-    city = read_map(all_cities / MAPS_DIR, map_name)
+def test_every_lane_and_connector_lies_in_the_drivable_area(four_cities, map_name):
+    city = read_map(four_cities / MAPS_DIR, map_name)
     area = city.drivable_area
     shapely.prepare(area)
     outside_m2 = shapely.area(shapely.difference(city.lanes.polygon, area))
@@ -60,12 +48,12 @@ def test_every_lane_and_connector_lies_in_the_drivable_area(all_cities, map_name
 
 
 @pytest.mark.parametrize("log_index", range(len(LOCATIONS)))
-def test_the_expert_drive_complies_with_the_drivable_area(all_cities, log_index):
-    path = sorted((all_cities / LOGS_DIR).glob("*.db"))[log_index]
+def test_the_expert_drive_complies_with_the_drivable_area(four_cities, log_index):
+    path = sorted((four_cities / LOGS_DIR).glob("*.db"))[log_index]
     with LogDB(path) as db:
         map_name = db.log().map_version
         poses = db.ego_poses()
-    area = read_map(all_cities / MAPS_DIR, map_name).drivable_area
+    area = read_map(four_cities / MAPS_DIR, map_name).drivable_area
     corners = _ego_corners(poses["x"].to_numpy(), poses["y"].to_numpy(), poses["yaw"].to_numpy())
     distance_m = shapely.distance(shapely.points(corners), area)
     worst = int(np.argmax(distance_m))

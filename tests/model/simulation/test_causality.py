@@ -90,16 +90,16 @@ def test_every_trainable_model_is_checked():
     assert set(MODELS) <= set(TINY_CONFIGS)
 
 
-def _planners(city_scenes, checkpoints) -> dict[str, object]:
-    maps = MapStore(city_scenes, city_scenes.parent / "static")
+def _planners(city_scenes, checkpoints, static_cache) -> dict[str, object]:
+    maps = MapStore(city_scenes, static_cache)
     return {"constant-velocity": ConstantVelocityPlanner(), "idm": IdmPlanner(),
             **{name: ModelPlanner(path, maps) for name, path in checkpoints.items()}}
 
 
 @pytest.mark.parametrize("planner_name", ["constant-velocity", "idm", *sorted(set(MODELS) & set(TINY_CONFIGS))])
 def test_no_planner_plans_differently_when_the_log_after_t_changes_or_goes(world, city_scenes, checkpoints,
-                                                                          planner_name):
-    planner = _planners(city_scenes, checkpoints)[planner_name]
+                                                                          planner_name, city_static):
+    planner = _planners(city_scenes, checkpoints, city_static)[planner_name]
     planner.prepare(world.log.location)
     x, y, yaw = simulated_past(world)
     for k in STEPS:

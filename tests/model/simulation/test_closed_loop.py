@@ -224,10 +224,11 @@ def test_the_draw_is_seeded_and_takes_drives_that_fit_and_do_not_overlap(city_sc
 
 
 @pytest.mark.parametrize("name", sorted((set(MODELS) | set(REFERENCES)) - TOFG_READERS))
-def test_a_model_that_does_not_read_the_tofg_predicts_the_same_without_it(city_scenes, city_scenarios, name):
+def test_a_model_that_does_not_read_the_tofg_predicts_the_same_without_it(city_scenes, city_scenarios, name,
+                                                                         city_static):
     """What lets closed loop skip the TOFG rebuild for the baselines."""
     world = first_world(city_scenes, city_scenarios, "sg-one-north")
-    static = MapStore(city_scenes, city_scenes.parent / "static").static("sg-one-north", FAST)
+    static = MapStore(city_scenes, city_static).static("sg-one-north", FAST)
     frame = int(world.frames[10])
     full = build_tofg(static, world.log, frame, FAST)
     bare = build_tofg(static, world.log, frame, FAST, with_graph=False)
