@@ -509,13 +509,15 @@ def diagnose(
     cache_dir: Path | None = typer.Option(None, "--cache-dir", help=CACHE_DIR_HELP),
     cache_max_gb: float = typer.Option(CACHE_MAX_GB, "--cache-max-gb", **CACHE_MAX_GB_RANGE, help=CACHE_MAX_HELP),
 ) -> None:
-    """Look inside a model: norms, attention, dead units, gradients, probes.
+    """Look inside a model: norms, attention, dead units, gradients, probes, lights.
 
     Prints the mean output norm of every part (each graph layer's growth over its input), the
     entropy of TOFG-GAT's ego attention per head over ln(N), the share of never-firing units of
-    every ReLU, the gradient norm per part on one training batch, and linear probes: how much of
+    every ReLU, the gradient norm per part on one training batch, linear probes (how much of
     the target's deviation from constant velocity each stage's ego features explain on held-out
-    samples, beside the ego's agent_history. tofg_model/models/README.md, Conditioning."""
+    samples, beside the ego's agent_history), and whether the model reads the traffic lights: how
+    far its predicted end point moves when every lit light is shown green, or red, over all
+    samples and for the egos standing at t0. tofg_model/models/README.md, Conditioning."""
     from tofg_data.atomic_files import json_text, write_text_atomic
     from tofg_model.diagnostics.run import diagnose_shards, tables
 

@@ -11,6 +11,8 @@
   steps) a ridge regression explains on held-out samples from: the ego's ``agent_history`` (what
   the baselines read), the ego's TOFG nodes (current frame; every frame), TOFG-GAT's ego
   embedding after each stage, and what the model's decoder reads.
+- **Lights**: how far the predicted end point moves when every lit traffic light is shown green,
+  or red (``lights.py``), over all samples and for the egos standing at t0.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from torch import Tensor, nn
 
 from tofg_model.data.batch import TofgBatch, ego_track_features
 from tofg_model.diagnostics.activations import ActivationRecorder, ReluSite
+from tofg_model.diagnostics.lights import LightSensitivity, light_sensitivity
 from tofg_model.diagnostics.probes import probe_r2
 from tofg_model.models.prior import history_prior
 from tofg_model.models.ops import segment_mean
@@ -60,6 +63,7 @@ class Diagnosis:
     # per probed feature set: the mean distance of a sample's features from their mean over the
     # samples, over the features' mean norm (near 0: every sample looks the same, a collapse)
     spread: dict[str, float] = field(default_factory=dict)
+    lights: list[LightSensitivity] = field(default_factory=list)
 
     def to_dict(self) -> dict:
         """Plain JSON-ready values."""
@@ -67,7 +71,8 @@ class Diagnosis:
                 "degree_norms": self.degree_norms,
                 "attention": [vars(h) for h in self.attention],
                 "relu": [{**vars(s), "dead_share": s.dead_share} for s in self.relu],
-                "gradients": self.gradients, "probes": self.probes, "spread": self.spread}
+                "gradients": self.gradients, "probes": self.probes, "spread": self.spread,
+                "lights": [vars(light) for light in self.lights]}
 
 
 def visible_model(name: str, model: nn.Module) -> nn.Module:
@@ -173,7 +178,8 @@ def _gradient_norms(model: nn.Module, batch: TofgBatch, heading_weight: float) -
 def diagnose(name: str, model: nn.Module, batches: Sequence[TofgBatch], fit_batches: Sequence[TofgBatch] = (),
              train_batch: TofgBatch | None = None, heading_weight: float = 1.0, future_steps: int = 12) -> Diagnosis:
     """Diagnose ``model`` (registered as ``name``) on ``batches`` (norms, attention, dead units,
-    probe scores); probes are fitted on ``fit_batches`` (none: no probes); gradients on ``train_batch``."""
+    probe scores, lights); probes are fitted on ``fit_batches`` (none: no probes); gradients on
+    ``train_batch``."""
     model = visible_model(name, model)
     model.eval()
     features = _Features(name, model)
@@ -221,9 +227,10 @@ def diagnose(name: str, model: nn.Module, batches: Sequence[TofgBatch], fit_batc
         target_fit, target_test = fit.pop("target deviation"), test.pop("target deviation")
         probes = {key: probe_r2(fit[key], target_fit, test[key], target_test) for key in fit if key in test}
         spread = {key: _spread(test[key]) for key in probes}
+    lights = light_sensitivity(model, batches)
     gradients = _gradient_norms(model, train_batch, heading_weight) if train_batch is not None else {}
     return Diagnosis(name, samples, norms, growth, degree_norms, attention, recorder.relu_sites(), gradients, probes,
-                     spread)
+                     spread, lights)
 
 
 def _spread(rows: np.ndarray) -> float:

@@ -55,7 +55,7 @@ def diagnose_shards(shards: str | Path, *, checkpoint: Path | None = None, model
 
 
 def tables(d: Diagnosis) -> list[Table]:
-    """The diagnosis as rich tables: norms, attention, dead units, gradients, probes."""
+    """The diagnosis as rich tables: norms, attention, dead units, gradients, probes, lights."""
     norms = Table("part", "mean row norm", "growth over its input", title=f"{d.model}: output norms ({d.samples} samples)")
     for part, value in d.part_norms.items():
         norms.add_row(part, f"{value:.3f}", f"{d.growth[part]:.2f}x" if part in d.growth else "")
@@ -83,4 +83,13 @@ def tables(d: Diagnosis) -> list[Table]:
         for key, value in d.probes.items():
             probes.add_row(key, f"{value:.3f}", f"{d.spread[key]:.3f}")
         out.append(probes)
+    if d.lights:
+        standing = d.lights[0].standing
+        lights = Table("every lit light shown", "end point moved, mean (m)", "(max)",
+                       "standing egos' predicted travel, as is -> shown (m)",
+                       title=f"traffic lights: the same samples with one colour everywhere ({standing} egos standing)")
+        for light in d.lights:
+            lights.add_row(light.colour, f"{light.shift_m_mean:.3f}", f"{light.shift_m_max:.3f}",
+                           f"{light.standing_travel_m_as_is:.2f} -> {light.standing_travel_m:.2f}" if standing else "")
+        out.append(lights)
     return out

@@ -100,6 +100,8 @@ def test_diagnose_runs_on_every_model_with_probes_and_gradients(name, eight_samp
     assert set(d.gradients) and all(math.isfinite(v) for v in d.gradients.values())
     assert "ego agent_history" in d.probes and "decoder input" in d.probes
     assert (name == "tofg-gat") == bool(d.attention)
+    assert [light.colour for light in d.lights] == ["green", "red"] and all(
+        math.isfinite(light.shift_m_mean) for light in d.lights)
     if name == "tofg-gat":  # the phi of eq. 1 is visible in each graph layer (the torch form runs)
         assert {f"graph.{i} relu#0" for i in range(4)} <= {s.name for s in d.relu}
 
