@@ -3,8 +3,8 @@ TOFG nodes and in the baselines' coarse lane nodes alike) is shown one colour, a
 predicted end point is compared with its prediction on the batch as it is.
 
 A planner that moves its end point by centimetres when every red turns green has learned nothing
-from the lights, whatever its error: the measure behind DISCUSSION.md's planners that do not leave
-a stop. The egos standing at t0 are reported apart, since there the light is the question."""
+from the lights, whatever its error (results/cpu/DISCUSSION.md, Planners that do not leave a
+stop). The egos standing at t0 are reported apart: for them the light decides whether to go."""
 
 from __future__ import annotations
 
