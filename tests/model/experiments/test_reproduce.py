@@ -75,8 +75,8 @@ def test_the_cpu_planners_learn_from_departures_and_the_smoke_world_skips_them()
     from tofg_model.experiments.reproduce import commands
 
     cpu = commands(Path("o"), "cpu", 2)
-    assert cpu["mine-departures"] == ["tofg-data", "mine", "o/scenes", "--kind", "departure", "--anchor-offset-s", "-0.5",
-                                      "--anchors-per-change", "6", "--anchor-spacing-s", "0.5",
+    assert cpu["mine-departures"] == ["tofg-data", "mine", "o/scenes", "--kind", "departure", "--anchor-offset-s", "-0.1",
+                                      "--anchors-per-change", "3", "--anchor-spacing-s", "0.1",
                                       "--out", "o/departures.parquet"]
     assert cpu["split-departures"][2:] == ["o/departures.parquet", "--previous", "o/lane_changes.parquet",
                                            "--seed", "0"]
