@@ -4,13 +4,14 @@ RESULTS.md comes out with Tables I, III and IV and the commands, and a second ru
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import polars as pl
 import pytest
 from typer.testing import CliRunner
 
 from tofg_cli.model import app
-from tofg_model.experiments.reproduce import stage_names
+from tofg_model.experiments.reproduce import commands, stage_names
 
 
 @pytest.mark.long
@@ -50,10 +51,6 @@ def test_smoke_reproduction_runs_end_to_end_and_resumes(tmp_path):
 
 
 def test_each_dagger_iteration_drives_the_last_ones_planner_and_adds_to_its_set():
-    from pathlib import Path
-
-    from tofg_model.experiments.reproduce import commands
-
     cpu = commands(Path("o"), "cpu", 2)
     first, second = cpu["dagger-lanegcn-1"], cpu["dagger2-lanegcn-1"]
     assert first[first.index("--checkpoint") + 1] == "o/planning_report/runs/lanegcn/seed-1/best.pt"
@@ -70,10 +67,6 @@ def test_each_dagger_iteration_drives_the_last_ones_planner_and_adds_to_its_set(
 
 
 def test_the_cpu_planners_learn_from_departures_and_the_smoke_world_skips_them():
-    from pathlib import Path
-
-    from tofg_model.experiments.reproduce import commands
-
     cpu = commands(Path("o"), "cpu", 2)
     assert cpu["mine-departures"] == ["tofg-data", "mine", "o/scenes", "--kind", "departure", "--anchor-offset-s", "-0.1",
                                       "--anchors-per-change", "3", "--anchor-spacing-s", "0.1",
