@@ -55,11 +55,12 @@ class LocalExecutor:
         finally:  # a caller that stops early (fail fast) cancels what has not started
             _RUNNING.discard(pool)
             if told_to_stop or _DEFERRED["stopping"]:  # also when the stop reached the caller, not this frame
-                # nothing more starts, and the work in progress goes too (a worker that finished its task
-                # meanwhile may have been replaced by the pool's thread after the signal's terminate)
-                pool.shutdown(wait=False, cancel_futures=True)
+                # the work in progress goes too. The pool's thread, finding a worker gone, fails what is
+                # left and terminates the rest, a replacement it started after the signal's terminate among
+                # them. (No shutdown(wait=False) first: it forgets the workers and the thread, and a thread
+                # still running at exit races the interpreter's pool cleanup into a traceback on 3.11.)
                 _terminate(pool)
-            pool.shutdown(wait=True, cancel_futures=True)
+            pool.shutdown(wait=True, cancel_futures=True)  # waits for the thread, which waits for the workers
 
 
 def terminate_workers() -> None:
