@@ -82,10 +82,11 @@ class Reproduction:
     planning_epochs: int | None = None
     planning_spacing_s: float = 6.0  # random anchors of the planning table
     # departures from a stop in the planning table (``mine --kind departure``): anchors per departure,
-    # 0.1 s apart from 0.1 s before it back, while the ego stands (0: none; random anchors hold few).
-    # Close to the departure the light has turned: anchors 0.5-3 s before it mostly showed red and
-    # taught "go at red" (results/cpu/DISCUSSION.md, Planners that do not leave a stop)
+    # one spacing apart from one spacing before it back, while the ego stands (0: none; random anchors
+    # hold few). Close to the departure the light has turned: anchors 0.5-3 s before it mostly showed
+    # red and taught "go at red" (results/cpu/DISCUSSION.md, Planners that do not leave a stop)
     planning_departure_anchors: int = 3
+    planning_departure_spacing_s: float = 0.1
     simulate_drives: int = 50  # Table IV's test drives (the paper's 50) and their length
     simulate_duration_s: float = 20.0
     dagger_drives: int = 150  # training drives of each planner relabelled for each DAgger iteration
@@ -194,8 +195,10 @@ def commands(out: Path, budget: str, workers: int) -> dict[str, list[str]]:
         "mine-planning": ["tofg-data", "mine", str(scenes), "--kind", "random", "--spacing-s",
                           f"{r.planning_spacing_s:g}", "--seed", "1", "--out", str(planning_random)],
         "split-planning": ["tofg-data", "split", str(planning_random), "--previous", str(scenarios), "--seed", "0"],
-        **({"mine-departures": ["tofg-data", "mine", str(scenes), "--kind", "departure", "--anchor-offset-s", "-0.1",
-                                "--anchors-per-change", str(r.planning_departure_anchors), "--anchor-spacing-s", "0.1",
+        **({"mine-departures": ["tofg-data", "mine", str(scenes), "--kind", "departure", "--anchor-offset-s",
+                                f"{-r.planning_departure_spacing_s:g}", "--anchors-per-change",
+                                str(r.planning_departure_anchors), "--anchor-spacing-s",
+                                f"{r.planning_departure_spacing_s:g}",
                                 "--out", str(departures)],
             "split-departures": ["tofg-data", "split", str(departures), "--previous", str(scenarios), "--seed", "0"]}
            if r.planning_departure_anchors else {}),
@@ -299,7 +302,8 @@ def write_results(out: Path, budget: str, results: Path) -> Path:
     lines += _table_iv(out, r, "simulate_planning", "## Table IV: closed-loop planning (`tofg-model simulate`)",
                        f"the planners trained for the closed loop ({', '.join(r.planning_models)}; `planning_report`: "
                        f"lane changes, random anchors every {r.planning_spacing_s:g} s" + (
-                           f", {r.planning_departure_anchors} anchors 0.1 s apart before each departure from a stop"
+                           f", {r.planning_departure_anchors} anchors {r.planning_departure_spacing_s:g} s apart before each "
+                           "departure from a stop"
                            if r.planning_departure_anchors else "") + " and a perturbed copy of every "
                        "training row, `tofg-data perturb`" + (f"; {r.planning_epochs} epoch(s)" if r.planning_epochs
                                                                else "") + ")")
