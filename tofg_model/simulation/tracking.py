@@ -154,13 +154,14 @@ def _speed_gain(config: TrackerConfig) -> float:
 
 
 def rest_distance_m(state: VehicleState, config: TrackerConfig) -> float:
-    """How much farther a stop from ``state`` rolls: the speed LQR's approach to the stopping speed
-    (the command -k speed of ``_speed_gain``, through the acceleration's lag: (speed + lagged
-    acceleration x time constant) / k in all), then the proportional stop, whose exponential tail
-    is ``speed / stopping_gain`` long."""
+    """How much farther a stop from ``state`` rolls. A command -g speed through the acceleration's
+    lag rolls (speed + lagged acceleration x time constant) / g in all: the speed LQR's (g = k of
+    ``_speed_gain``) down to the stopping speed, then the proportional stop's (g = stopping_gain)
+    from there, or from below it where the lag's braking alone takes the speed under it."""
     speed, stopping = max(state.speed_mps, 0.0), config.stopping_speed_mps
     ahead = speed + state.accel_mps2 * config.accel_time_constant_s  # the lag's braking still to come
-    return max(ahead - stopping, 0.0) / _speed_gain(config) + min(speed, stopping) / config.stopping_gain
+    return (max(ahead - stopping, 0.0) / _speed_gain(config)
+            + min(max(ahead, 0.0), stopping) / config.stopping_gain)
 
 
 def track(plan: Plan, state: VehicleState, elapsed_s: np.ndarray, config: TrackerConfig) -> list[VehicleState]:

@@ -10,7 +10,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import example, given, settings, strategies as st
 
 from tests.model.simulation.test_closed_loop import PROTOCOL, DriftPlanner, first_world
 from tofg_model.simulation.config import CorrectionConfig, SimulationConfig, TrackerConfig
@@ -104,6 +104,7 @@ def test_a_stop_brakes_to_rest_and_never_reverses():
 
 @settings(max_examples=25, deadline=None)
 @given(speed_mps=st.floats(0.0, 15.0), elapsed_s=st.floats(0.5, 4.0))
+@example(speed_mps=13.5, elapsed_s=3.5)  # just over the stopping speed, the lag still braking: 0.128 m long once
 def test_where_a_stop_comes_to_rest_is_known_from_any_point_of_it(speed_mps, elapsed_s):
     held = Plan(time_s=np.arange(13) * 0.5, x=np.zeros(13), y=np.zeros(13), yaw=np.zeros(13))
     states = track_states(held, VehicleState(0.0, 0.0, 0.0, speed_mps), np.arange(1, 301) * 0.1, CONFIG)
