@@ -14,6 +14,7 @@ import numpy as np
 
 from tofg_data.atomic_files import json_text, write_text_atomic
 from tofg_data.mining.departures import DepartureConfig
+from tofg_model.simulation.heading_drift import MOVING_MPS, STRETCHES_S
 from tofg_model.simulation.maps import MapStore
 from tofg_model.simulation.picture import draw_scenario
 
@@ -204,6 +205,7 @@ def markdown(record: dict) -> str:
               "| drives | " + " | ".join(losses) + " |", "|---|" + "---:|" * len(planners)]
     for key in next(iter(losses.values()), {}):
         lines.append(f"| {key} | " + " | ".join(str(counts[key]) for counts in losses.values()) + " |")
+    lines += heading_lines(planners, runs_of)
     groups = [start_group(r) for r in ok]
     if all(groups):
         lines += ["", "## By how the drive starts", "",
@@ -231,6 +233,26 @@ def markdown(record: dict) -> str:
                      f"{_num(s['simulated_s_per_wall_s'], 1)} |")
     lines += ["", f"Each scenario ran with {c['threads']} torch thread(s), whatever the number of workers.", ""]
     return "\n".join(lines)
+
+
+def heading_lines(planners: list[dict], runs_of: Callable[[str], list[dict]]) -> list[str]:
+    """simulate.md's heading-drift section (heading_drift.py), or nothing for a record without it."""
+    if not any("heading" in run for p in planners for run in runs_of(p["spec"])):
+        return []
+    bounds = [f"{lo:g}-{hi:g} s" for lo, hi in zip(STRETCHES_S[:-1], STRETCHES_S[1:])] + [f"from {STRETCHES_S[-1]:g} s"]
+    rows = [("the direction of motion", lambda h: h["vs_motion_deg"])] + [
+        (f"its lane, {bound}", lambda h, i=i: h["vs_lane_deg"][i]) for i, bound in enumerate(bounds)]
+    lines = ["", "## Heading drift", "",
+             f"Per drive, over its states moving faster than {MOVING_MPS:g} m/s: the median angle (degrees) between "
+             "the heading and the direction the rear axle moved (about 0 for a vehicle; a plan placed exactly need "
+             "not keep to it), and between the heading and its lane's direction over each stretch of the drive (one "
+             "that grows is a drive turning off its lanes). Means over the drives ± their standard deviation.", "",
+             "| heading off | " + " | ".join(p["label"] for p in planners) + " |", "|---|" + "---:|" * len(planners)]
+    for label, value in rows:
+        lines.append(f"| {label} | " + " | ".join(
+            _cell([value(run["heading"]) for run in runs_of(p["spec"]) if "heading" in run], 2) for p in planners)
+            + " |")
+    return lines
 
 
 def score_losses(runs: list[dict]) -> dict[str, int]:

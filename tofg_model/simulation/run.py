@@ -21,6 +21,7 @@ from tofg_data.executors.progress import progress_queue
 from tofg_data.tofg.config import TofgConfig
 from tofg_model.checkpoint import Checkpoint, checkpoint_labels, read_checkpoint
 from tofg_model.simulation.config import SimulationConfig
+from tofg_model.simulation.heading_drift import heading_drift
 from tofg_model.simulation.maps import MapStore
 from tofg_model.simulation.nuplan_metrics import nuplan_metrics
 from tofg_model.simulation.planners.base import Planner
@@ -86,7 +87,8 @@ def run_scenario(job: ScenarioJob) -> dict:
         scores = nuplan_metrics(rollout.ego, agents, expert, world.lanes, world.drivable.union)
         runs.append({
             "planner": spec, "table_iv": table_iv_metrics(rollout.ego, expert, goal[:2]).to_dict(),
-            "nuplan": scores.to_dict(), "corrections": rollout.corrections, "stops": rollout.stops,
+            "nuplan": scores.to_dict(), "heading": heading_drift(rollout.ego, world.lanes),
+            "corrections": rollout.corrections, "stops": rollout.stops,
             "wall_s": wall_s, "simulated_s": float(world.time_s[-1]),
             "replans": {"step": rollout.replan_step.tolist(), "fraction": rollout.fraction.tolist(),
                         "reason": list(rollout.reason),

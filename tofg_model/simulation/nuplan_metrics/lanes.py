@@ -25,10 +25,20 @@ def route_rows(lanes: SceneMap, xy: np.ndarray, yaw: np.ndarray) -> np.ndarray:
     sequential candidate search). We break ties instead by how well the centreline's direction at
     the pose's projection agrees with the heading, which needs no pass over the steps and picks the
     same object whenever the heading disambiguates (overlapping connectors of one intersection)."""
-    chosen = np.full(len(xy), -1, dtype=np.int64)
+    return _route(lanes, xy, yaw)[0]
+
+
+def route_directions(lanes: SceneMap, xy: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """(S,) the direction (rad) of the centreline of each pose's ``route_rows`` lane at the pose's
+    projection onto it, NaN outside every lane and connector."""
+    return _route(lanes, xy, yaw)[1]
+
+
+def _route(lanes: SceneMap, xy: np.ndarray, yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    chosen, chosen_direction = np.full(len(xy), -1, dtype=np.int64), np.full(len(xy), np.nan)
     point, row = containing_rows(lanes, xy)
     if len(point) == 0:
-        return chosen
+        return chosen, chosen_direction
     lines = lanes.centerline[row]
     points = shapely.points(xy[point])
     along = shapely.line_locate_point(lines, points)
@@ -38,9 +48,9 @@ def route_rows(lanes: SceneMap, xy: np.ndarray, yaw: np.ndarray) -> np.ndarray:
     direction = np.arctan2(shapely.get_y(ahead) - shapely.get_y(behind), shapely.get_x(ahead) - shapely.get_x(behind))
     alignment = np.cos(yaw[point] - direction)
     order = np.lexsort((-alignment, lanes.is_connector[row], point))  # by point, lanes first, best aligned first
-    first = np.unique(point[order], return_index=True)[1]
-    chosen[point[order][first]] = row[order][first]
-    return chosen
+    first = order[np.unique(point[order], return_index=True)[1]]
+    chosen[point[first]], chosen_direction[point[first]] = row[first], direction[first]
+    return chosen, chosen_direction
 
 
 def in_one_lane(lanes: SceneMap, corners: np.ndarray) -> np.ndarray:
