@@ -369,6 +369,10 @@ def simulate(
     goal: str = typer.Option("mission", "--goal", help="Table IV's goal: mission (the scene's mission goal) or "
                                                        "end-of-drive (the expert's state at the end)."),
     controller: str = typer.Option("perfect", "--controller", help=CONTROLLER_HELP),
+    plan_rollout: str = typer.Option("none", "--plan-rollout",
+                                     help="What a checkpoint hands over: none (its predicted poses, the paper's) or "
+                                          "bicycle (those poses as nuPlan's tracker drives a kinematic bicycle along "
+                                          "them from the ego's state: a plan a car can follow)."),
     threads: int = typer.Option(1, "--threads", min=1, max=WORKERS_MAX,
                                 help="Torch threads per scenario (fixed, so the numbers never depend on --workers)."),
     workers: int = typer.Option(1, "--workers", min=1, max=WORKERS_MAX, help="Scenarios run in parallel."),
@@ -386,7 +390,8 @@ def simulate(
     and score; tofg_model/simulation/README.md defines them all."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from tofg_model.simulation.config import CORRECTION_MODES, GOALS, CorrectionConfig, SimulationConfig
+    from tofg_model.simulation.config import (CORRECTION_MODES, GOALS, PLAN_ROLLOUTS, CorrectionConfig,
+                                              SimulationConfig)
     from tofg_model.simulation.maps import MapStore
     from tofg_model.simulation.report import write_outputs
     from tofg_model.simulation.run import REFERENCE_PLANNERS, simulate as run_simulate
@@ -401,8 +406,11 @@ def simulate(
     if goal not in GOALS:
         raise OptionError("--goal", f"{goal!r}; choose from {', '.join(GOALS)}")
     _check_controller(controller)
+    if plan_rollout not in PLAN_ROLLOUTS:
+        raise OptionError("--plan-rollout", f"{plan_rollout!r}; choose from {', '.join(PLAN_ROLLOUTS)}")
     config = SimulationConfig(num=num, duration_s=duration_s, replan_s=replan_s, seed=seed, threads=threads,
-                              correction=CorrectionConfig(mode=mode), goal=goal, controller=controller)
+                              correction=CorrectionConfig(mode=mode), goal=goal, controller=controller,
+                              plan_rollout=plan_rollout)
     specs = tuple(references) + tuple(str(c) for c in checkpoints)
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=console) as bars:

@@ -12,6 +12,7 @@ from tofg_data.nuplan.vehicle import EGO_WHEEL_BASE_M
 CORRECTION_MODES = ("causal", "oracle", "off")
 GOALS = ("mission", "end-of-drive")
 CONTROLLERS = ("perfect", "lqr")
+PLAN_ROLLOUTS = ("none", "bicycle")
 
 
 @dataclass(frozen=True)
@@ -112,6 +113,10 @@ class SimulationConfig:
     # closed-loop two-stage controller: an LQR tracker driving a kinematic bicycle; tracking.py)
     controller: str = "perfect"
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    # what a learned planner hands over: "none", its prediction as it is (the paper's), or
+    # "bicycle", that prediction as the tracker and bicycle would drive it from the ego's current
+    # state (tracking.bicycle_plan): a plan a car can follow, whose heading is where it moves
+    plan_rollout: str = "none"
 
     def __post_init__(self) -> None:
         if self.goal not in GOALS:
@@ -119,6 +124,9 @@ class SimulationConfig:
         if self.controller not in CONTROLLERS:
             raise ValueError(f"SimulationConfig.controller must be one of {', '.join(CONTROLLERS)}, "
                              f"not {self.controller!r}")
+        if self.plan_rollout not in PLAN_ROLLOUTS:
+            raise ValueError(f"SimulationConfig.plan_rollout must be one of {', '.join(PLAN_ROLLOUTS)}, "
+                             f"not {self.plan_rollout!r}")
         if not isinstance(self.num, int) or self.num < 1 or not isinstance(self.threads, int) or self.threads < 1:
             raise ValueError("SimulationConfig: num and threads must be ints >= 1")
         for name in ("duration_s", "step_s", "replan_s"):  # the steps of a scenario are counted from them

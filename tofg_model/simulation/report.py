@@ -119,10 +119,13 @@ def _std(values: list[float | None]) -> float | None:
 
 
 def controller_text(config: dict) -> str:
-    """How the run's ego followed its plans (a record from before the option followed them perfectly)."""
-    if config.get("controller", "perfect") == "perfect":
-        return "perfect tracking"
-    return "the ego driven by nuPlan's LQR tracker and kinematic bicycle (the expert replays the log)"
+    """How the run's ego followed its plans (a record from before the option followed them perfectly)
+    and, if they did, that the learned planners rolled their plans out through the bicycle first."""
+    text = ("perfect tracking" if config.get("controller", "perfect") == "perfect"
+            else "the ego driven by nuPlan's LQR tracker and kinematic bicycle (the expert replays the log)")
+    if config.get("plan_rollout", "none") == "bicycle":
+        text += ", the learned planners handing over their plans as the tracker and bicycle drive them"
+    return text
 
 
 def correction_mode(config: dict) -> str:

@@ -49,11 +49,12 @@ class ScenarioJob:
     progress: object | None = None  # queue of (unit, done, total, stage)
 
 
-def make_planner(spec: str, maps: MapStore) -> Planner | ExpertPlanner:
-    """A reference planner by name, or a checkpoint by path."""
+def make_planner(spec: str, maps: MapStore, config: SimulationConfig) -> Planner | ExpertPlanner:
+    """A reference planner by name, or a checkpoint by path (handing over its plans as
+    ``config.plan_rollout`` says)."""
     if spec in REFERENCE_PLANNERS:
         return REFERENCE_PLANNERS[spec]()
-    return ModelPlanner(Path(spec), maps)
+    return ModelPlanner(Path(spec), maps, rollout=config.plan_rollout, tracker=config.tracker)
 
 
 def planner_labels(checkpoints: dict[str, Checkpoint], specs: tuple[str, ...]) -> dict[str, str]:
@@ -78,7 +79,7 @@ def run_scenario(job: ScenarioJob) -> dict:
     goal, goal_kind = world.goal(job.config.goal)
     runs = []
     for i, spec in enumerate(job.planners):
-        planner = make_planner(spec, maps)
+        planner = make_planner(spec, maps, job.config)
         planner.prepare(row["location"])
         start = time.perf_counter()
         rollout = roll_out(world, planner, job.config,

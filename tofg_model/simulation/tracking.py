@@ -164,6 +164,17 @@ def rest_distance_m(state: VehicleState, config: TrackerConfig) -> float:
             + min(max(ahead, 0.0), stopping) / config.stopping_gain)
 
 
+def bicycle_plan(plan: Plan, state: VehicleState, config: TrackerConfig) -> Plan:
+    """``plan`` as the tracker drives the bicycle along it from ``state`` (made at the plan's start),
+    every ``config.discretization_s`` to the plan's end: a plan a car can follow, its heading the
+    direction it moves, its turns and sideways steps smoothed as the bicycle smooths them."""
+    steps = int(np.floor(plan.time_s[-1] / config.discretization_s + 1e-9))
+    elapsed = np.arange(1, steps + 1) * config.discretization_s
+    states = track(plan, state, elapsed, config)
+    return Plan(time_s=np.concatenate([[0.0], elapsed]), x=np.array([state.x] + [s.x for s in states]),
+                y=np.array([state.y] + [s.y for s in states]), yaw=np.array([state.yaw] + [s.yaw for s in states]))
+
+
 def track(plan: Plan, state: VehicleState, elapsed_s: np.ndarray, config: TrackerConfig) -> list[VehicleState]:
     """Drive ``plan`` (made at ``state``'s time) from ``state`` to each of ``elapsed_s`` (increasing
     simulation times after the plan's start): the bicycle's state at each."""

@@ -93,10 +93,12 @@ def test_every_trainable_model_is_checked():
 def _planners(city_scenes, checkpoints, static_cache) -> dict[str, object]:
     maps = MapStore(city_scenes, static_cache)
     return {"constant-velocity": ConstantVelocityPlanner(), "idm": IdmPlanner(),
-            **{name: ModelPlanner(path, maps) for name, path in checkpoints.items()}}
+            **{name: ModelPlanner(path, maps) for name, path in checkpoints.items()},
+            "tofg-gat, rolled out through the bicycle": ModelPlanner(checkpoints["tofg-gat"], maps, rollout="bicycle")}
 
 
-@pytest.mark.parametrize("planner_name", ["constant-velocity", "idm", *sorted(set(MODELS) & set(TINY_CONFIGS))])
+@pytest.mark.parametrize("planner_name", ["constant-velocity", "idm", *sorted(set(MODELS) & set(TINY_CONFIGS)),
+                                          "tofg-gat, rolled out through the bicycle"])
 def test_no_planner_plans_differently_when_the_log_after_t_changes_or_goes(world, city_scenes, checkpoints,
                                                                           planner_name, city_static):
     planner = _planners(city_scenes, checkpoints, city_static)[planner_name]

@@ -19,7 +19,7 @@ from tofg_model.simulation.plan import Plan
 from tofg_model.simulation.planners.constant_velocity import ConstantVelocityPlanner
 from tofg_model.simulation.planners.expert import ExpertPlanner
 from tofg_model.simulation.rollout import roll_out
-from tofg_model.simulation.tracking import VehicleState, fit_profiles, rest_distance_m, track as track_states
+from tofg_model.simulation.tracking import VehicleState, bicycle_plan, fit_profiles, rest_distance_m, track as track_states
 
 CONFIG = TrackerConfig()
 T = np.arange(13) * 0.5  # a model's plan: the ego's pose, then 12 poses 0.5 s apart
@@ -116,6 +116,26 @@ def test_where_a_stop_comes_to_rest_is_known_from_any_point_of_it(speed_mps, ela
     assert 0.0 <= mid.x + rest_distance_m(mid, CONFIG) - rest_m < 0.12
 
 
+def test_a_plan_rolled_out_through_the_bicycle_is_the_tracked_drive_every_step():
+    straight = bicycle_plan(Plan(time_s=T, x=10.0 * T, y=np.zeros(13), yaw=np.zeros(13)),
+                            VehicleState(0.0, 0.0, 0.0, 10.0), CONFIG)
+    assert straight.time_s == pytest.approx(np.arange(61) * 0.1, abs=1e-12)  # every 0.1 s to the plan's 6 s
+    assert straight.x == pytest.approx(10.0 * straight.time_s, abs=1e-9)
+    assert np.abs(straight.y).max() < 1e-12 and np.abs(straight.yaw).max() < 1e-12
+    # a sideways step: the roll-out is the tracker's drive, reaching the side lane over seconds
+    start = VehicleState(0.0, 0.0, 0.0, 10.0)
+    jump = Plan(time_s=T, x=10.0 * T, y=np.r_[0.0, np.full(12, 0.5)], yaw=np.zeros(13))
+    rolled = bicycle_plan(jump, start, CONFIG)
+    x, y, yaw, _ = track(jump, start, rolled.time_s[1:], CONFIG)
+    assert np.array_equal(rolled.x[1:], x) and np.array_equal(rolled.y[1:], y) and np.array_equal(rolled.yaw[1:], yaw)
+    assert (rolled.x[0], rolled.y[0], rolled.yaw[0]) == (0.0, 0.0, 0.0)
+    assert 0.0 < rolled.y[5] < 0.05 and rolled.y[-1] == pytest.approx(0.5, abs=0.1)
+    # a heading 0.2 rad off its path, as a model's plan may hold: the roll-out moves along its heading
+    skewed = bicycle_plan(Plan(time_s=T, x=10.0 * T, y=np.zeros(13), yaw=np.r_[0.0, np.full(12, 0.2)]), start, CONFIG)
+    slip = -np.diff(skewed.x) * np.sin(skewed.yaw[:-1]) + np.diff(skewed.y) * np.cos(skewed.yaw[:-1])
+    assert np.abs(slip).max() < 1e-9 and np.abs(skewed.yaw).max() > 0.05
+
+
 def test_the_settings_are_checked():
     with pytest.raises(ValueError, match="horizon_steps"):
         TrackerConfig(horizon_steps=1)
@@ -123,6 +143,8 @@ def test_the_settings_are_checked():
         TrackerConfig(wheel_base_m=0.0)
     with pytest.raises(ValueError, match="controller must be one of perfect, lqr"):
         SimulationConfig(controller="pid")
+    with pytest.raises(ValueError, match="plan_rollout must be one of none, bicycle"):
+        SimulationConfig(plan_rollout="spline")
     with pytest.raises(ValueError, match="to be tracked"):
         fit_profiles(Plan(time_s=np.array([0.0, 0.1]), x=np.zeros(2), y=np.zeros(2), yaw=np.zeros(2)), CONFIG)
 
