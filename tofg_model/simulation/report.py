@@ -119,8 +119,8 @@ def _std(values: list[float | None]) -> float | None:
 
 
 def controller_text(config: dict) -> str:
-    """How the run's ego followed its plans (a record from before the option followed them perfectly)
-    and, if they did, that the learned planners rolled their plans out through the bicycle first."""
+    """How the run's ego followed its plans (a record from before the option followed them perfectly),
+    and whether the learned planners rolled their plans out through the bicycle first."""
     text = ("perfect tracking" if config.get("controller", "perfect") == "perfect"
             else "the ego driven by nuPlan's LQR tracker and kinematic bicycle (the expert replays the log)")
     if config.get("plan_rollout", "none") == "bicycle":

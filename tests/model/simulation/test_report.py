@@ -4,8 +4,8 @@ and the drives' spread beside it."""
 
 from __future__ import annotations
 
-from tofg_model.simulation.report import (SLOW_MPS, TABLE_IV, across_seeds, correction_mode, markdown, score_losses,
-                                         time_row_label)
+from tofg_model.simulation.report import (SLOW_MPS, TABLE_IV, across_seeds, controller_text, correction_mode, markdown,
+                                         score_losses, time_row_label)
 
 HARDWARE = "CPU Test 9000, 2 logical cores, 1 torch thread(s) per scenario"
 
@@ -52,6 +52,9 @@ def test_simulate_md_says_which_correction_and_goal_and_what_the_time_row_measur
     # a record from before the modes: its correction was the oracle
     assert correction_mode({"correction": {"enabled": True}}) == "oracle"
     assert correction_mode({"correction": {"enabled": False}}) == "off"
+    assert controller_text({"controller": "perfect"}) == "perfect tracking"
+    assert controller_text({"controller": "perfect", "plan_rollout": "bicycle"}) == (
+        "perfect tracking, the learned planners handing over their plans as the tracker and bicycle drive them")
 
 
 def _scored_run(score: float, collision_step: int | None = None, direction: float = 1.0, progress: float = 1.0,
