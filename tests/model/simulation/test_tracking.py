@@ -19,7 +19,8 @@ from tofg_model.simulation.plan import Plan
 from tofg_model.simulation.planners.constant_velocity import ConstantVelocityPlanner
 from tofg_model.simulation.planners.expert import ExpertPlanner
 from tofg_model.simulation.rollout import roll_out
-from tofg_model.simulation.tracking import VehicleState, bicycle_plan, fit_profiles, rest_distance_m, track as track_states
+from tofg_model.simulation.tracking import (VehicleState, bicycle_plan, fit_profiles, rest_distance_m,
+                                           track as track_states)
 
 CONFIG = TrackerConfig()
 T = np.arange(13) * 0.5  # a model's plan: the ego's pose, then 12 poses 0.5 s apart
