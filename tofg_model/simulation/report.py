@@ -137,8 +137,10 @@ def correction_mode(config: dict) -> str:
 
 def time_row_label(record: dict) -> str:
     """What the inference-time row measures, and on what: per replan, the CPU rebuild of the inputs
-    (TOFG, agent histories, lane graph) plus the model's forward pass."""
-    return f"CPU rebuild + model inference per replan, s ({record.get('hardware', 'hardware not recorded')})"
+    (TOFG, agent histories, lane graph) plus the model's forward pass, and the plan's roll-out
+    through the bicycle where the run made one (the planner times it with the model)."""
+    rollout = " + bicycle roll-out" if record.get("config", {}).get("plan_rollout", "none") == "bicycle" else ""
+    return f"CPU rebuild + model inference{rollout} per replan, s ({record.get('hardware', 'hardware not recorded')})"
 
 
 def _stats(seconds: np.ndarray) -> dict[str, float | None]:

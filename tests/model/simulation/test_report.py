@@ -53,6 +53,8 @@ def test_simulate_md_says_which_correction_and_goal_and_what_the_time_row_measur
     assert correction_mode({"correction": {"enabled": True}}) == "oracle"
     assert correction_mode({"correction": {"enabled": False}}) == "off"
     assert controller_text({"controller": "perfect"}) == "perfect tracking"
+    assert time_row_label({"config": {"plan_rollout": "bicycle"}, "hardware": HARDWARE}) == (
+        f"CPU rebuild + model inference + bicycle roll-out per replan, s ({HARDWARE})")
     assert controller_text({"controller": "perfect", "plan_rollout": "bicycle"}) == (
         "perfect tracking, the learned planners handing over their plans as the tracker and bicycle drive them")
 
