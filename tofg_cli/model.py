@@ -34,11 +34,18 @@ CONTROLLER_HELP = ("How the ego follows a plan: perfect (the paper: placed on it
                    "controller: an LQR tracker driving a kinematic bicycle; tofg_model/simulation/tracking.py).")
 
 
-def _check_controller(controller: str) -> None:
-    from tofg_model.simulation.config import CONTROLLERS
+PLAN_ROLLOUT_HELP = ("What a checkpoint hands over: none (its predicted poses, the paper's) or bicycle (those poses "
+                     "as nuPlan's tracker drives a kinematic bicycle along them from the ego's state: a plan a car can "
+                     "follow).")
+
+
+def _check_driving(controller: str, plan_rollout: str) -> None:
+    from tofg_model.simulation.config import CONTROLLERS, PLAN_ROLLOUTS
 
     if controller not in CONTROLLERS:
         raise OptionError("--controller", f"{controller!r}; choose from {', '.join(CONTROLLERS)}")
+    if plan_rollout not in PLAN_ROLLOUTS:
+        raise OptionError("--plan-rollout", f"{plan_rollout!r}; choose from {', '.join(PLAN_ROLLOUTS)}")
 
 
 def _budget(name: str) -> Budget:
@@ -369,10 +376,7 @@ def simulate(
     goal: str = typer.Option("mission", "--goal", help="Table IV's goal: mission (the scene's mission goal) or "
                                                        "end-of-drive (the expert's state at the end)."),
     controller: str = typer.Option("perfect", "--controller", help=CONTROLLER_HELP),
-    plan_rollout: str = typer.Option("none", "--plan-rollout",
-                                     help="What a checkpoint hands over: none (its predicted poses, the paper's) or "
-                                          "bicycle (those poses as nuPlan's tracker drives a kinematic bicycle along "
-                                          "them from the ego's state: a plan a car can follow)."),
+    plan_rollout: str = typer.Option("none", "--plan-rollout", help=PLAN_ROLLOUT_HELP),
     threads: int = typer.Option(1, "--threads", min=1, max=WORKERS_MAX,
                                 help="Torch threads per scenario (fixed, so the numbers never depend on --workers)."),
     workers: int = typer.Option(1, "--workers", min=1, max=WORKERS_MAX, help="Scenarios run in parallel."),
@@ -390,8 +394,7 @@ def simulate(
     and score; tofg_model/simulation/README.md defines them all."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from tofg_model.simulation.config import (CORRECTION_MODES, GOALS, PLAN_ROLLOUTS, CorrectionConfig,
-                                              SimulationConfig)
+    from tofg_model.simulation.config import CORRECTION_MODES, GOALS, CorrectionConfig, SimulationConfig
     from tofg_model.simulation.maps import MapStore
     from tofg_model.simulation.report import write_outputs
     from tofg_model.simulation.run import REFERENCE_PLANNERS, simulate as run_simulate
@@ -405,9 +408,7 @@ def simulate(
         raise OptionError("--correction", f"{correction!r}; choose from {', '.join(CORRECTION_MODES)}")
     if goal not in GOALS:
         raise OptionError("--goal", f"{goal!r}; choose from {', '.join(GOALS)}")
-    _check_controller(controller)
-    if plan_rollout not in PLAN_ROLLOUTS:
-        raise OptionError("--plan-rollout", f"{plan_rollout!r}; choose from {', '.join(PLAN_ROLLOUTS)}")
+    _check_driving(controller, plan_rollout)
     config = SimulationConfig(num=num, duration_s=duration_s, replan_s=replan_s, seed=seed, threads=threads,
                               correction=CorrectionConfig(mode=mode), goal=goal, controller=controller,
                               plan_rollout=plan_rollout)
@@ -459,6 +460,7 @@ def dagger(
                                        help="A state farther than this from the expert's path is not relabelled."),
     seed: int = typer.Option(0, "--seed", **SEED_RANGE, help="Seed of the drives' draw."),
     controller: str = typer.Option("perfect", "--controller", help=CONTROLLER_HELP),
+    plan_rollout: str = typer.Option("none", "--plan-rollout", help=PLAN_ROLLOUT_HELP),
     workers: int = typer.Option(1, "--workers", min=1, max=WORKERS_MAX, help="Drives run in parallel."),
     executor: str = typer.Option("local", "--executor", help="local (process pool) or ray."),
     address: str | None = typer.Option(None, "--address", help="Ray cluster address (default: a local instance)."),
@@ -478,10 +480,10 @@ def dagger(
     from tofg_model.simulation.dagger import DaggerConfig, dagger as run_dagger
     from tofg_model.simulation.relabel import RelabelConfig
 
-    _check_controller(controller)
+    _check_driving(controller, plan_rollout)
     try:
         config = DaggerConfig(simulation=SimulationConfig(num=num, duration_s=duration_s, seed=seed,
-                                                          controller=controller),
+                                                          controller=controller, plan_rollout=plan_rollout),
                               relabel=RelabelConfig(max_offset_m=max_offset_m), every_s=every_s)
     except ValueError as exc:
         raise OptionError("--every-s", str(exc)) from None

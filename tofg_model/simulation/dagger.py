@@ -4,10 +4,10 @@
 A planner trained on logged drives only ever saw the expert's states; in the closed loop it makes
 small errors, reaches states the logs never held, and its errors compound. DAgger drives the
 training scenarios with the planner itself, as ``simulate`` does (same rollout, same causal
-auto-correction), and at every ``every_s`` of each drive builds the sample the planner had at that
-state: the TOFG and inputs rebuilt from its simulated past and the logged world up to then, with
-the expert's way on from there as the target (``relabel.py``). Training the next planner on the
-base samples and these together is one DAgger iteration.
+auto-correction, same controller and plan roll-out), and at every ``every_s`` of each drive builds
+the sample the planner had at that state: the TOFG and inputs rebuilt from its simulated past and
+the logged world up to then, with the expert's way on from there as the target (``relabel.py``).
+Training the next planner on the base samples and these together is one DAgger iteration.
 
 The output is a new shard set: the base shard set's shards (linked or copied, each checked
 against the base manifest's sha256) and one more shard per driven scenario under
@@ -138,7 +138,7 @@ def relabel_drive(job: DaggerJob) -> dict:
         record = {**base, "failed": f"{type(exc).__name__}: {exc}"}
         write_text_atomic(record_path, json_text(record, sort_keys=True) + "\n")
         return record
-    planner = ModelPlanner(job.checkpoint, maps)
+    planner = ModelPlanner(job.checkpoint, maps, rollout=sim.plan_rollout, tracker=sim.tracker)  # as simulate drives it
     planner.prepare(row["location"])
     rollout = roll_out(world, planner, sim)
     log = world.log

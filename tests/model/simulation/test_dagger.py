@@ -1,6 +1,7 @@
 """``tofg-model dagger`` on the four cities: the new shard set holds the base set's shards unchanged
 and one more shard per drive, in the split the drive was drawn from, verifies and reads back; the relabelled samples are the states
-the planner reached (their ego is the simulated one, the target the expert's way on); a rerun
+the planner reached (their ego is the simulated one, the target the expert's way on), driven as
+simulate drives it (its plans rolled out when asked); a rerun
 reuses every drive; a state that cannot be built is listed in the manifest's failures; bad inputs are
 refused naming what is wrong, before anything is written."""
 
@@ -26,8 +27,15 @@ from tofg_data.shards.shard_set import ShardSet, sha256_file
 from tofg_data.tofg.errors import SampleError
 from tofg_data.tofg.factorised import materialiser
 from tofg_data.tofg.sample import decode_provenance
+from tofg_model.checkpoint import read_checkpoint
 from tofg_model.simulation.config import SimulationConfig
 from tofg_model.simulation.dagger import DAGGER_FOLDER, DaggerConfig, dagger, dagger_states
+from tofg_model.simulation.maps import MapStore
+from tofg_model.simulation.relabel import ExpertPath, relabelled_target
+from tofg_model.simulation.rollout import observe, roll_out
+from tofg_model.simulation.run import make_planner
+from tofg_model.simulation.scenarios import draw_scenarios
+from tofg_model.simulation.world import read_world
 
 DRIVES = DaggerConfig(simulation=SimulationConfig(num=2, duration_s=8.0, seed=1))  # states at 1 s and 2 s
 
@@ -133,7 +141,7 @@ def test_the_command_summarises_and_refuses_bad_flags(city_scenes, city_scenario
     bad = CliRunner().invoke(app, [*args, "--every-s", "0.7", "--out", str(tmp_path / "bad")])
     assert bad.exit_code == 2 and "--every-s" in bad.output and "multiple of the replan interval" in bad.output
     for flag, value in (("--num", "0"), ("--duration-s", "6"), ("--max-offset-m", "0"), ("--workers", "0"),
-                        ("--controller", "pid")):
+                        ("--controller", "pid"), ("--plan-rollout", "spline")):
         bad = CliRunner().invoke(app, [*args, flag, value, "--out", str(tmp_path / "bad")])
         assert bad.exit_code == 2 and flag in bad.output
     assert not (tmp_path / "bad").exists()
@@ -152,3 +160,33 @@ def test_a_state_that_cannot_be_built_is_listed_not_dropped(city_scenes, city_sc
     assert summary.samples == 0 and len(reasons) == 2 * 2 - summary.skipped > 0
     assert set(reasons) <= {f"dagger step {k}: SampleError: made to fail" for k in (10, 20)}
     assert read_manifest(tmp_path / "out").shards == read_manifest(base).shards  # no empty shard listed
+
+
+def _dagger_targets(out: Path) -> np.ndarray:
+    with ShardSet.open(out) as shards:
+        return np.stack([s["target"] for s in shards.samples("test", transform=materialiser(shards.manifest.config))
+                         if decode_provenance(s["provenance"])["kind"] == "dagger"])
+
+
+def test_a_rolled_out_planner_is_driven_as_simulate_drives_it(aggregated, city_scenes, city_scenarios, base,
+                                                              checkpoint, tmp_path):
+    """With the bicycle roll-out the drives are simulate's drives of the rolled-out planner: every
+    relabelled target is the one made from the state that drive reached, not the plain planner's."""
+    config = replace(DRIVES, simulation=replace(DRIVES.simulation, plan_rollout="bicycle"))
+    dagger(checkpoint, city_scenes, city_scenarios, base, tmp_path / "out", split="test", config=config)
+    maps, tofg = MapStore(city_scenes, tmp_path / "static"), read_checkpoint(checkpoint).tofg_config
+    expected = []
+    for row in draw_scenarios(city_scenes, city_scenarios, "test", config.simulation, tofg):
+        world = read_world(city_scenes, row, maps, tofg, config.simulation)
+        ego = roll_out(world, make_planner(str(checkpoint), maps, config.simulation), config.simulation).ego
+        t = world.log.frame_timestamp_us
+        path = ExpertPath.of_log(world.log, int(t[world.frames[0]]), int(t[world.frames[-1]]))
+        for k in dagger_states(config, tofg.future_steps, tofg.future_step_s):
+            state = observe(world, k, ego.x, ego.y, ego.yaw)
+            target = relabelled_target(path, int(state.log.frame_timestamp_us[state.frame]), *state.ego_pose,
+                                       tofg.future_step_s, tofg.future_steps, config.relabel)
+            if target is not None:
+                expected.append(target)
+    got, plain = _dagger_targets(tmp_path / "out"), _dagger_targets(aggregated[0])
+    assert got.shape == np.shape(expected) and np.allclose(got, expected, atol=1e-3)
+    assert got.shape != plain.shape or not np.allclose(got, plain, atol=1e-3)
