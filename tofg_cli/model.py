@@ -409,9 +409,12 @@ def simulate(
     if goal not in GOALS:
         raise OptionError("--goal", f"{goal!r}; choose from {', '.join(GOALS)}")
     _check_driving(controller, plan_rollout)
-    config = SimulationConfig(num=num, duration_s=duration_s, replan_s=replan_s, seed=seed, threads=threads,
-                              correction=CorrectionConfig(mode=mode), goal=goal, controller=controller,
-                              plan_rollout=plan_rollout)
+    try:  # every flag is checked above but the roll-out against the replan interval
+        config = SimulationConfig(num=num, duration_s=duration_s, replan_s=replan_s, seed=seed, threads=threads,
+                                  correction=CorrectionConfig(mode=mode), goal=goal, controller=controller,
+                                  plan_rollout=plan_rollout)
+    except ValueError as exc:
+        raise OptionError("--plan-rollout", str(exc)) from None
     specs = tuple(references) + tuple(str(c) for c in checkpoints)
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=console) as bars:

@@ -127,6 +127,11 @@ class SimulationConfig:
         if self.plan_rollout not in PLAN_ROLLOUTS:
             raise ValueError(f"SimulationConfig.plan_rollout must be one of {', '.join(PLAN_ROLLOUTS)}, "
                              f"not {self.plan_rollout!r}")
+        if self.plan_rollout == "bicycle" and self.replan_s <= self.tracker.discretization_s + 1e-9:
+            # the bicycle moves by the speed at a step's start: from rest a roll-out's first step stays put
+            raise ValueError(f"SimulationConfig: plan_rollout 'bicycle' needs replan_s above the tracker's step "
+                             f"({self.tracker.discretization_s:g} s): a roll-out from rest does not move in its first "
+                             "step, so replanning every step would never leave a stop")
         if not isinstance(self.num, int) or self.num < 1 or not isinstance(self.threads, int) or self.threads < 1:
             raise ValueError("SimulationConfig: num and threads must be ints >= 1")
         for name in ("duration_s", "step_s", "replan_s"):  # the steps of a scenario are counted from them

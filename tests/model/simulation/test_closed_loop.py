@@ -310,6 +310,9 @@ def test_the_command_writes_the_table_the_record_and_the_picture(city_scenes, ci
     bad = CliRunner().invoke(app, ["simulate", "--scenes", str(city_scenes), "--scenarios", str(city_scenarios),
                                    "--plan-rollout", "spline", "--out", str(out)])
     assert bad.exit_code == 2 and "--plan-rollout: 'spline'; choose from none, bicycle" in bad.output
+    bad = CliRunner().invoke(app, ["simulate", "--scenes", str(city_scenes), "--scenarios", str(city_scenarios),
+                                   "--plan-rollout", "bicycle", "--replan-s", "0.1", "--out", str(out)])
+    assert bad.exit_code == 2 and "--plan-rollout: SimulationConfig: plan_rollout 'bicycle' needs replan_s" in bad.output
     alias = CliRunner().invoke(app, ["simulate", "--scenes", str(city_scenes), "--scenarios", str(city_scenarios),
                                      "--num", "1", "--duration-s", "2", "--planners", "expert", "--no-correction",
                                      "--goal", "end-of-drive", "--controller", "lqr", "--out", str(tmp_path / "alias")])

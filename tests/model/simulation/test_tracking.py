@@ -135,6 +135,10 @@ def test_a_plan_rolled_out_through_the_bicycle_is_the_tracked_drive_every_step()
     skewed = bicycle_plan(Plan(time_s=T, x=10.0 * T, y=np.zeros(13), yaw=np.r_[0.0, np.full(12, 0.2)]), start, CONFIG)
     slip = -np.diff(skewed.x) * np.sin(skewed.yaw[:-1]) + np.diff(skewed.y) * np.cos(skewed.yaw[:-1])
     assert np.abs(slip).max() < 1e-9 and np.abs(skewed.yaw).max() > 0.05
+    # from rest the first step stays put (why a roll-out needs replans longer than a step), the next ones go
+    departing = bicycle_plan(Plan(time_s=T, x=0.5 * T ** 2, y=np.zeros(13), yaw=np.zeros(13)),
+                             VehicleState(0.0, 0.0, 0.0, 0.0), CONFIG)
+    assert departing.x[1] == 0.0 and 0.0 < departing.x[2] < departing.x[5] < 0.5 * 0.5 ** 2
 
 
 def test_the_settings_are_checked():
@@ -146,6 +150,9 @@ def test_the_settings_are_checked():
         SimulationConfig(controller="pid")
     with pytest.raises(ValueError, match="plan_rollout must be one of none, bicycle"):
         SimulationConfig(plan_rollout="spline")
+    with pytest.raises(ValueError, match="needs replan_s above the tracker's step"):
+        SimulationConfig(plan_rollout="bicycle", replan_s=0.1)
+    assert SimulationConfig(plan_rollout="bicycle", replan_s=0.2).replan_s == 0.2
     with pytest.raises(ValueError, match="to be tracked"):
         fit_profiles(Plan(time_s=np.array([0.0, 0.1]), x=np.zeros(2), y=np.zeros(2), yaw=np.zeros(2)), CONFIG)
 
