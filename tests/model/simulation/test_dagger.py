@@ -1,9 +1,9 @@
 """``tofg-model dagger`` on the four cities: the new shard set holds the base set's shards unchanged
-and one more shard per drive, in the split the drive was drawn from, verifies and reads back; the relabelled samples are the states
-the planner reached (their ego is the simulated one, the target the expert's way on), driven as
-simulate drives it (its plans rolled out when asked); a rerun
-reuses every drive; a state that cannot be built is listed in the manifest's failures; bad inputs are
-refused naming what is wrong, before anything is written."""
+and one more shard per drive, in the split the drive was drawn from, verifies and reads back; the
+relabelled samples are the states the planner reached (their ego is the simulated one, the target
+the expert's way on), driven as simulate drives it (its plans rolled out when asked); a rerun
+reuses every drive; a state that cannot be built is listed in the manifest's failures; bad inputs
+are refused naming what is wrong, before anything is written."""
 
 from __future__ import annotations
 
