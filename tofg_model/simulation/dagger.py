@@ -138,7 +138,7 @@ def relabel_drive(job: DaggerJob) -> dict:
         record = {**base, "failed": f"{type(exc).__name__}: {exc}"}
         write_text_atomic(record_path, json_text(record, sort_keys=True) + "\n")
         return record
-    planner = ModelPlanner(job.checkpoint, maps, rollout=sim.plan_rollout, tracker=sim.tracker)  # as simulate drives it
+    planner = ModelPlanner.driven_as(job.checkpoint, maps, sim)
     planner.prepare(row["location"])
     rollout = roll_out(world, planner, sim)
     log = world.log

@@ -118,12 +118,18 @@ def _std(values: list[float | None]) -> float | None:
     return float(np.std(finite)) if finite else None
 
 
+def _rolled_out(config: dict) -> bool:
+    """Whether a record's learned planners rolled their plans out through the bicycle (a record
+    from before the option did not)."""
+    return config.get("plan_rollout", "none") == "bicycle"
+
+
 def controller_text(config: dict) -> str:
     """How the run's ego followed its plans (a record from before the option followed them perfectly),
     and whether the learned planners rolled their plans out through the bicycle first."""
     text = ("perfect tracking" if config.get("controller", "perfect") == "perfect"
             else "the ego driven by nuPlan's LQR tracker and kinematic bicycle (the expert replays the log)")
-    if config.get("plan_rollout", "none") == "bicycle":
+    if _rolled_out(config):
         text += ", the learned planners handing over their plans as the tracker and bicycle drive them"
     return text
 
@@ -139,7 +145,7 @@ def time_row_label(record: dict) -> str:
     """What the inference-time row measures, and on what: per replan, the CPU rebuild of the inputs
     (TOFG, agent histories, lane graph) plus the model's forward pass, and the plan's roll-out
     through the bicycle where the run made one (the planner times it with the model)."""
-    rollout = " + bicycle roll-out" if record.get("config", {}).get("plan_rollout", "none") == "bicycle" else ""
+    rollout = " + bicycle roll-out" if _rolled_out(record.get("config", {})) else ""
     return f"CPU rebuild + model inference{rollout} per replan, s ({record.get('hardware', 'hardware not recorded')})"
 
 

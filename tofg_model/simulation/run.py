@@ -54,7 +54,7 @@ def make_planner(spec: str, maps: MapStore, config: SimulationConfig) -> Planner
     ``config.plan_rollout`` says)."""
     if spec in REFERENCE_PLANNERS:
         return REFERENCE_PLANNERS[spec]()
-    return ModelPlanner(Path(spec), maps, rollout=config.plan_rollout, tracker=config.tracker)
+    return ModelPlanner.driven_as(Path(spec), maps, config)
 
 
 def planner_labels(checkpoints: dict[str, Checkpoint], specs: tuple[str, ...]) -> dict[str, str]:

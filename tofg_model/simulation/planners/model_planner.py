@@ -16,7 +16,7 @@ from tofg_model.checkpoint import model_from_checkpoint, read_checkpoint
 from tofg_model.data.batch import collate
 from tofg_model.models import TOFG_READERS
 from tofg_model.models.kinematic import FUTURE_STEP_S
-from tofg_model.simulation.config import TrackerConfig
+from tofg_model.simulation.config import SimulationConfig, TrackerConfig
 from tofg_model.simulation.plan import Plan, plan_from_ego_frame
 from tofg_model.simulation.planners.base import PlannerInput, PlanTiming
 from tofg_model.simulation.maps import MapStore
@@ -38,6 +38,12 @@ class ModelPlanner:
         self.maps = maps
         self.name = name or f"{self.model_name} ({Path(checkpoint).parent.name})"
         self.rollout, self.tracker = rollout, tracker
+
+    @classmethod
+    def driven_as(cls, checkpoint: Path, maps: MapStore, config: SimulationConfig) -> ModelPlanner:
+        """The checkpoint as ``config``'s closed loop drives it (its plan roll-out and tracker): what
+        ``simulate`` and ``dagger`` both drive."""
+        return cls(checkpoint, maps, rollout=config.plan_rollout, tracker=config.tracker)
 
     def prepare(self, location: str) -> None:
         self.maps.static(location, self.tofg)
